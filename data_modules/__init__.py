@@ -1,0 +1,1 @@
+"""DataModules, datasets, pose perturbation and augmentation of RNNPose."""
