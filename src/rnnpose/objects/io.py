@@ -1,0 +1,123 @@
+"""Loading object meshes (PLY / OBJ / GLB) through trimesh, keeping their visuals.
+
+Errors name the file and the problem: a missing path, an empty file, a file that does not
+parse as its format, a point cloud or a scene without triangles.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
+from rnnpose.objects.registry import ObjectRegistry
+
+MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf")
+
+
+def load_mesh(path: str | Path, scale: float = 1.0) -> trimesh.Trimesh:
+    """Read one mesh file as a single `trimesh.Trimesh` with its vertex colours or texture.
+
+    A scene with several geometries (GLB, OBJ with several materials) is flattened with its
+    node transforms and concatenated into one mesh; textures are packed into one atlas by
+    trimesh, and a mix of textured and vertex-coloured parts becomes vertex colours.
+    `scale` multiplies the vertices (0.001 for millimetre files). Vertex order is kept.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"mesh file not found: {path}")
+    if not path.is_file():
+        raise ValueError(f"mesh path is not a file: {path}")
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(f"{path}: unsupported mesh format {path.suffix!r} (expected one of {MESH_SUFFIXES})")
+    if path.stat().st_size == 0:
+        raise ValueError(f"{path}: mesh file is empty")
+    try:
+        loaded = trimesh.load(path, process=False)
+    except Exception as err:  # trimesh raises many types for malformed files
+        raise ValueError(f"{path}: could not be read as a {path.suffix[1:].upper()} mesh ({err})") from err
+    mesh = _as_single_mesh(loaded, path)
+    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        raise ValueError(f"{path}: mesh has no faces (a point cloud is not an object model)")
+    if not np.isfinite(mesh.vertices).all():
+        raise ValueError(f"{path}: mesh has non-finite vertex coordinates")
+    if scale != 1.0:
+        mesh.apply_scale(scale)
+    return mesh
+
+
+def _as_single_mesh(loaded: object, path: Path) -> trimesh.Trimesh:
+    if isinstance(loaded, trimesh.Trimesh):
+        return loaded
+    if isinstance(loaded, trimesh.Scene):
+        parts = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0]
+        if not parts:
+            raise ValueError(f"{path}: scene holds no triangle meshes (only {_kinds(loaded)})")
+        return concatenate_keeping_visuals(parts)
+    if isinstance(loaded, trimesh.PointCloud):
+        raise ValueError(f"{path}: mesh has no faces (a point cloud is not an object model)")
+    raise ValueError(f"{path}: not a triangle mesh (trimesh returned {type(loaded).__name__})")
+
+
+def concatenate_keeping_visuals(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """One mesh from several: textures stay textures when every part is textured, otherwise
+    every part is converted to vertex colours first, since trimesh drops mixed visuals."""
+    if len(parts) == 1:
+        return parts[0]
+    kinds = {p.visual.kind for p in parts}
+    if kinds == {"texture"} or kinds <= {"vertex", "face"} or kinds == {None}:
+        return trimesh.util.concatenate(parts)
+    coloured = []
+    for part in parts:
+        part = part.copy()
+        if part.visual.kind == "texture" or isinstance(part.visual, trimesh.visual.TextureVisuals):
+            part.visual = part.visual.to_color()
+        coloured.append(part)
+    return trimesh.util.concatenate(coloured)
+
+
+def _kinds(scene: trimesh.Scene) -> str:
+    return ", ".join(sorted({type(g).__name__ for g in scene.geometry.values()})) or "nothing"
+
+
+def load_mesh_folder(
+    folder: str | Path,
+    scale: float = 1.0,
+    num_points: int = DEFAULT_NUM_POINTS,
+    symmetric: Iterable[str] = (),
+    symmetries: Mapping[str, np.ndarray] | None = None,
+    suffixes: Iterable[str] = MESH_SUFFIXES,
+) -> ObjectRegistry:
+    """Every mesh file of `folder` (sorted by name) as an object named after its file stem.
+
+    Diameters are computed from the vertices. `symmetric` names the objects evaluated with
+    ADD-S; `symmetries` optionally maps names to `S x 4 x 4` transformations (metres).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"mesh folder not found: {folder}")
+    suffixes = tuple(s.lower() for s in suffixes)
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in suffixes)
+    if not files:
+        raise ValueError(f"{folder}: no mesh files with suffix {suffixes}")
+    symmetric = set(symmetric)
+    symmetries = dict(symmetries or {})
+    unknown = (symmetric | set(symmetries)) - {p.stem for p in files}
+    if unknown:
+        raise ValueError(f"{folder}: symmetry given for objects without a mesh file: {sorted(unknown)}")
+    objects = []
+    for path in files:
+        sym = symmetries.get(path.stem)
+        objects.append(
+            ObjectModel.from_mesh(
+                path.stem,
+                load_mesh(path, scale=scale),
+                num_points=num_points,
+                symmetries=sym,
+                symmetric=True if path.stem in symmetric else (None if sym is not None else False),
+            )
+        )
+    return ObjectRegistry(objects)

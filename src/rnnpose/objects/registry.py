@@ -1,0 +1,90 @@
+"""The set of objects a DataModule, the model and the metrics agree on, indexed by `obj_index`."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Sequence
+
+import torch
+
+from rnnpose.objects.model import ObjectModel
+
+
+class ObjectRegistry(Sequence[ObjectModel]):
+    """An ordered, immutable sequence of `ObjectModel` with unique names.
+
+    Every object has the same number of surface points, so `points` stacks them into one
+    `num_obj x N x 3` tensor that batches index with `obj_index`. Evaluation points may differ
+    in number per object and stay a list.
+    """
+
+    def __init__(self, objects: Iterable[ObjectModel]):
+        self._objects = tuple(objects)
+        if not self._objects:
+            raise ValueError("an ObjectRegistry needs at least one object")
+        names = [o.name for o in self._objects]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ValueError(f"duplicate object names in registry: {duplicates}")
+        counts = {o.name: o.num_points for o in self._objects}
+        if len(set(counts.values())) != 1:
+            raise ValueError(f"all objects need the same number of points, got {counts}")
+        self._index = {n: i for i, n in enumerate(names)}
+        self._points = torch.stack([o.points for o in self._objects])  # num_obj x N x 3
+        self._diameters = torch.tensor([o.diameter for o in self._objects], dtype=torch.float32)
+        self._symmetric = torch.tensor([o.symmetric for o in self._objects], dtype=torch.bool)
+
+    def __len__(self) -> int:
+        return len(self._objects)
+
+    def __getitem__(self, index: int) -> ObjectModel:  # type: ignore[override]
+        if isinstance(index, slice):
+            raise TypeError("use ObjectRegistry.subset(...) to select several objects")
+        return self._objects[index]
+
+    def __iter__(self) -> Iterator[ObjectModel]:
+        return iter(self._objects)
+
+    def __repr__(self) -> str:
+        return f"ObjectRegistry({list(self.names)}, num_points={self.num_points})"
+
+    @property
+    def names(self) -> list[str]:
+        return [o.name for o in self._objects]
+
+    def index(self, name: str) -> int:  # type: ignore[override]
+        """Position of the object called `name`; KeyError naming the known objects otherwise."""
+        try:
+            return self._index[name]
+        except KeyError:
+            raise KeyError(f"unknown object {name!r}; registry holds {self.names}") from None
+
+    def get(self, name: str) -> ObjectModel:
+        return self._objects[self.index(name)]
+
+    def subset(self, names_or_indices: Iterable[str | int]) -> "ObjectRegistry":
+        """A new registry with the chosen objects, in the given order."""
+        return ObjectRegistry(self[self.index(k) if isinstance(k, str) else k] for k in names_or_indices)
+
+    @property
+    def num_points(self) -> int:
+        return int(self._points.shape[1])
+
+    @property
+    def points(self) -> torch.Tensor:
+        """`num_obj x N x 3` float32 surface points, metres."""
+        return self._points
+
+    @property
+    def eval_points(self) -> list[torch.Tensor]:
+        """Per object `M_i x 3` float32 points for metrics."""
+        return [o.eval_points for o in self._objects]
+
+    @property
+    def diameters(self) -> torch.Tensor:
+        """`num_obj` float32 diameters, metres."""
+        return self._diameters
+
+    @property
+    def symmetric(self) -> torch.Tensor:
+        """`num_obj` bool: closest-point (ADD-S) variant for these objects."""
+        return self._symmetric
