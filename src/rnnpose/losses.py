@@ -1,5 +1,10 @@
 """Training losses of RNNPose (Xu et al., CVPR 2022, Sec. 3.3), one function per term.
 
+Model alignment L_ma: L1 between model points under each iteration's pose and the true pose
+(closest points for symmetric objects). Correspondence L_corr: L1 between each estimated field
+and the field of Eq. 1 under the true pose. The weighted sum over iterations and cycles is
+:class:`RNNPoseLoss`.
+
 Descriptor loss (Eq. 9): circle loss (Sun et al., "Circle Loss", CVPR 2020) in the distance form
 used by D3Feat (Bai et al., CVPR 2020) and the RNNPose code, on distances between unit
 descriptors, with log-scale 16, optima 0.1 / 1.4 and margins 0.1 / 1.4.
@@ -10,6 +15,10 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from rnnpose.geometry import Camera, Pose
+from rnnpose.geometry.crops import crop_image
+from rnnpose.geometry.fields import pixel_grid, pose_induced_field
 
 
 def descriptor_distance(a: Tensor, b: Tensor) -> Tensor:
@@ -173,3 +182,112 @@ def descriptor_loss(
             "recall": hit.sum(-1) / num_fg.clamp_min(1),
         }
     return total, stats
+
+
+# --- model alignment and correspondence losses (Sec. 3.3) -------------------------------
+
+
+def model_alignment_loss(T_pred: Pose, T_gt: Pose, points: Tensor, symmetric: Tensor | None = None) -> Tensor:
+    """L_ma for one iteration: mean L1 distance of the model points under `T_pred` and `T_gt`.
+
+    Args:
+        T_pred, T_gt: poses, batch B. points: B x N x 3 model points (metres).
+        symmetric: B bool; for those samples each ground-truth point is matched to its closest
+            predicted point (the ADD-S variant), so a symmetric pose is not penalised.
+    Returns:
+        B losses (metres).
+    """
+    pred = T_pred.transform(points)  # B x N x 3
+    gt = T_gt.transform(points)
+    loss = (pred - gt).abs().sum(-1).mean(-1)  # B
+    if symmetric is not None and bool(symmetric.any()):
+        with torch.no_grad():
+            nearest = torch.cdist(gt, pred).argmin(-1)  # B x N: closest predicted point of each GT point
+        closest = torch.gather(pred, 1, nearest[..., None].expand_as(pred))
+        loss = torch.where(symmetric, (closest - gt).abs().sum(-1).mean(-1), loss)
+    return loss
+
+
+def ground_truth_flow(depth_ref: Tensor, camera: Camera, T_ref: Pose, T_gt: Pose) -> tuple[Tensor, Tensor]:
+    """The field of Eq. 1 with the true pose: `flow_gt B x 2 x S x S` and `valid B x S x S`.
+
+    `pi(T_gt T_ref^-1 X_ref) - x` at every reference pixel with depth.
+    """
+    corr, valid = pose_induced_field(depth_ref, camera, T_gt @ T_ref.inv())  # B x S x S x 2
+    grid = pixel_grid(*depth_ref.shape[-2:], dtype=corr.dtype, device=corr.device)
+    flow = torch.where(valid[..., None], corr - grid, 0).permute(0, 3, 1, 2)
+    return flow, valid
+
+
+def correspondence_loss(flow: Tensor, flow_gt: Tensor, valid: Tensor) -> Tensor:
+    """L_corr for one iteration: mean L1 between `flow` and `flow_gt` (`B x 2 x S x S`, pixels) over
+    the `valid B x S x S` foreground; 0 for a sample without foreground."""
+    err = (flow - flow_gt).abs().sum(1)  # B x S x S
+    w = valid.to(err.dtype)
+    return (err * w).flatten(1).sum(-1) / w.flatten(1).sum(-1).clamp_min(1.0)
+
+
+# --- the training objective ---------------------------------------------------------------
+
+
+class RNNPoseLoss:
+    """`L = w_ma L_ma + w_corr L_corr + w_desc L_desc` over a whole refinement (paper: 1 / 0.5 / 1).
+
+    L_ma and L_corr are summed over all iterations of all cycles, every iteration weighted
+    equally (as the paper's code); L_desc is averaged over the cycles' observed crops. A weight
+    of 0 skips its term (the `no_lma` and `no_corr_loss` ablations).
+
+    Args:
+        w_ma, w_corr, w_desc: term weights.
+        symmetric_aware: closest-point L_ma for symmetric objects.
+        pos_radius, safe_radius, num_samples, num_bg_samples: see `descriptor_loss`.
+    """
+
+    def __init__(self, w_ma: float = 1.0, w_corr: float = 0.5, w_desc: float = 1.0, *, symmetric_aware: bool = True,
+                 pos_radius: float = 0.05, safe_radius: float = 0.1, num_samples: int = 256,
+                 num_bg_samples: int = 64) -> None:
+        self.w_ma, self.w_corr, self.w_desc = float(w_ma), float(w_corr), float(w_desc)
+        self.symmetric_aware = symmetric_aware
+        self.desc_kwargs = dict(pos_radius=pos_radius, safe_radius=safe_radius, num_samples=num_samples,
+                                num_bg_samples=num_bg_samples)
+
+    def __call__(self, output, T_gt: Pose, points: Tensor, diameter: Tensor, symmetric: Tensor, K: Tensor,
+                 depth_gt: Tensor | None = None, mask_gt: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """Per-sample total `B` and the per-sample terms.
+
+        Args:
+            output: the network's `RefinerOutput`.
+            T_gt: true poses (batch B); points: B x N x 3 model points; diameter: B; symmetric: B bool.
+            K: B x 3 x 3 intrinsics of the observed patch; depth_gt, mask_gt: B x P x P of the
+                observed patch, needed by L_desc.
+        """
+        zero = points.new_zeros(points.shape[0])
+        terms = {"loss_ma": zero, "loss_corr": zero, "loss_desc": zero}
+        sym = symmetric if self.symmetric_aware else None
+        for cycle in output.cycles:
+            flow_gt, valid = (ground_truth_flow(cycle.render_depth, cycle.camera, cycle.T_ref, T_gt)
+                              if self.w_corr else (None, None))
+            for it in cycle.iterations:
+                if self.w_ma:
+                    terms["loss_ma"] = terms["loss_ma"] + model_alignment_loss(it.T_m2c, T_gt, points, sym)
+                if self.w_corr:
+                    terms["loss_corr"] = terms["loss_corr"] + correspondence_loss(it.flow, flow_gt, valid & cycle.render_mask)
+            if self.w_desc and cycle.desc_image is not None:
+                if depth_gt is None or mask_gt is None:
+                    raise ValueError("the descriptor loss needs depth_gt and mask_gt of the observed patch")
+                loss, _ = self._descriptor_term(cycle, T_gt, points, diameter, K, depth_gt, mask_gt)
+                terms["loss_desc"] = terms["loss_desc"] + loss / len(output.cycles)
+        total = self.w_ma * terms["loss_ma"] + self.w_corr * terms["loss_corr"] + self.w_desc * terms["loss_desc"]
+        return total, terms
+
+    def _descriptor_term(self, cycle, T_gt: Pose, points, diameter, K, depth_gt, mask_gt):
+        P = depth_gt.shape[-1]
+        S = cycle.desc_image.shape[-1]
+        patch_camera = Camera.from_K(K, (P, P))
+        stacked = torch.stack([depth_gt, mask_gt.to(depth_gt.dtype)], 1)  # B x 2 x P x P
+        cropped, camera = crop_image(stacked, patch_camera, cycle.box, S, mode="nearest")
+        depth, fg = cropped[:, 0], (cropped[:, 1] > 0.5) & (cropped[:, 0] > 0)
+        X_obs, _ = camera.unproject_depth(depth)  # B x S x S x 3, camera frame
+        fg_points_model = T_gt.inv().transform(X_obs.flatten(1, 2)).unflatten(1, (S, S))
+        return descriptor_loss(cycle.desc_image, cycle.desc_model, points, fg_points_model, fg, diameter,
+                               **self.desc_kwargs)

@@ -26,7 +26,7 @@ class Descriptor3D(nn.Module):
     Args:
         out_dim: descriptor size (32 in the paper).
         in_dim, widths, decoder_widths, first_radius, blocks_per_level, num_kernel_points,
-        max_neighbors, norm: as `KPConvUNet` (points are normalised by the object diameter first).
+        max_neighbors, norm, subsampling: as `KPConvUNet` (points are normalised by the object diameter first).
     """
 
     def __init__(
@@ -41,6 +41,7 @@ class Descriptor3D(nn.Module):
         num_kernel_points: int = 15,
         max_neighbors: int = 32,
         norm: NormKind | str = NormKind.GROUP,
+        subsampling: str = "fps",
     ) -> None:
         super().__init__()
         self.out_dim = out_dim
@@ -54,6 +55,7 @@ class Descriptor3D(nn.Module):
             num_kernel_points=num_kernel_points,
             max_neighbors=max_neighbors,
             norm=norm,
+            subsampling=subsampling,
         )
 
     def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None) -> Tensor:

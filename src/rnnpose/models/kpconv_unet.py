@@ -4,7 +4,8 @@ wrapper that takes object points in metres and normalises them by the object siz
 RNNPose (Xu et al., CVPR 2022, Sec. 3.1 and 3.2) runs two such networks on the CAD model points:
 the 3D context encoder and the 3D descriptor branch. Levels are built by deterministic farthest
 point sampling (each level keeps 1/subsample_ratio of the points) so that B clouds of equal size
-stay batched; the radius doubles per level because a surface sampled 4x more sparsely has twice
+stay batched, or, for clouds already in farthest-point order (`ObjectModel.points` are), by
+taking prefixes, which is the same subsample at no cost; the radius doubles per level because a surface sampled 4x more sparsely has twice
 the point spacing.
 """
 
@@ -62,6 +63,8 @@ class KPConvUNet(nn.Module):
         max_neighbors: neighbourhood width k.
         sigma_ratio: kernel influence distance / radius.
         norm: "group" (default), "batch" (the paper code) or "none".
+        subsampling: "fps" runs farthest point sampling per level; "prefix" keeps the first points,
+            for clouds given in farthest-point order.
     """
 
     def __init__(
@@ -78,8 +81,12 @@ class KPConvUNet(nn.Module):
         max_neighbors: int = 32,
         sigma_ratio: float = 0.8,
         norm: NormKind | str = NormKind.GROUP,
+        subsampling: str = "fps",
     ) -> None:
         super().__init__()
+        if subsampling not in ("fps", "prefix"):
+            raise ValueError(f"subsampling must be 'fps' or 'prefix', got {subsampling!r}")
+        self.subsampling = subsampling
         widths = tuple(int(w) for w in widths)
         assert len(widths) >= 1, "need at least one level"
         decoder_widths = tuple(decoder_widths) if decoder_widths is not None else widths[:-1]
@@ -119,7 +126,10 @@ class KPConvUNet(nn.Module):
         levels = [points]
         for _ in range(1, self.num_levels):
             num = max(levels[-1].shape[1] // self.subsample_ratio, 1)
-            levels.append(index_points(levels[-1], farthest_point_sample(levels[-1], num)))  # B x N_l x 3
+            if self.subsampling == "prefix":
+                levels.append(levels[-1][:, :num])  # a prefix of a farthest-point order is one itself
+            else:
+                levels.append(index_points(levels[-1], farthest_point_sample(levels[-1], num)))  # B x N_l x 3
         neighbors = tuple(
             radius_neighbors(p, p, r, self.max_neighbors) for p, r in zip(levels, self.radii, strict=True)
         )
@@ -203,6 +213,7 @@ class ObjectPointNet(nn.Module):
         max_neighbors: int = 32,
         sigma_ratio: float = 0.8,
         norm: NormKind | str = NormKind.GROUP,
+        subsampling: str = "fps",
     ) -> None:
         super().__init__()
         self.unet = KPConvUNet(
@@ -217,6 +228,7 @@ class ObjectPointNet(nn.Module):
             max_neighbors=max_neighbors,
             sigma_ratio=sigma_ratio,
             norm=norm,
+            subsampling=subsampling,
         )
 
     def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None) -> Tensor:

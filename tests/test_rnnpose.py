@@ -1,0 +1,203 @@
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+from hydra.errors import InstantiationException
+from hydra.utils import instantiate
+
+import rnnpose.conf  # noqa: F401  (registers the config resolvers)
+from rnnpose.data_modules.synthetic import SyntheticPoseDataset
+from rnnpose.geometry import Pose
+from rnnpose.geometry.perturb import PAPER_ROBUST
+from rnnpose.losses import RNNPoseLoss, correspondence_loss, model_alignment_loss
+from rnnpose.metrics import add_s_error
+from rnnpose.models.classical_flow import dis_flow
+from rnnpose.models.rnnpose import RNNPose
+from rnnpose.objects import builtin_objects
+from rnnpose.render.pyrender_backend import PyrenderRenderer
+
+TINY = ["model.crop_size=64", "model.num_cycles=1", "model.num_iterations=2"]
+
+
+def build(name: str = "rnnpose_small", overrides=()) -> RNNPose:
+    with initialize_config_module("rnnpose.conf", version_base="1.3"):
+        cfg = compose(config_name=None, overrides=[f"+model={name}", *overrides])
+    return instantiate(cfg.model)
+
+
+@pytest.fixture(scope="module")
+def objects():
+    return builtin_objects(num_points=512)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    return PyrenderRenderer()
+
+
+@pytest.fixture(scope="module")
+def batch(objects):
+    dataset = SyntheticPoseDataset(objects, PyrenderRenderer(), length=4, split="val", patch_size=128)
+    return torch.utils.data.default_collate([dataset[i] for i in range(4)])
+
+
+def run(model, batch, objects, renderer, **kwargs):
+    objs = [objects[int(i)] for i in batch["obj_index"]]
+    return model(batch["image"], batch["K"], batch["T_init"], objs, renderer, **kwargs), objs
+
+
+def loss_of(output, batch, objs, **weights):
+    points = torch.stack([o.points for o in objs])
+    diameter = torch.tensor([o.diameter for o in objs])
+    symmetric = torch.tensor([o.symmetric for o in objs])
+    return RNNPoseLoss(**weights)(output, Pose.from_4x4(batch["T_gt"]), points, diameter, symmetric, batch["K"],
+                                  batch["depth_gt"], batch["mask_gt"])
+
+
+@pytest.mark.parametrize("name", ["rnnpose", "rnnpose_small"])
+def test_configs_build_the_paper_and_small_networks(name):
+    model = build(name)
+    params = sum(p.numel() for p in model.parameters())
+    assert (params > 10e6) if name == "rnnpose" else (params < 3e6)
+    assert model.num_cycles * model.num_iterations == (12 if name == "rnnpose" else 6)
+
+
+def test_prediction_structure(batch, objects, renderer):
+    model = build(overrides=TINY + ["model.num_cycles=2"])
+    out, _ = run(model, batch, objects, renderer)
+    assert len(out.cycles) == 2 and all(len(c.iterations) == 2 for c in out.cycles)
+    for cycle in out.cycles:
+        assert cycle.image.shape == cycle.render_rgb.shape == (4, 3, 64, 64)
+        assert cycle.desc_image.shape == (4, 32, 64, 64) and cycle.desc_model.shape == (4, 512, 32)
+        for it in cycle.iterations:
+            assert it.flow.shape == (4, 2, 64, 64) and it.weights.shape == (4, 32, 32)  # solver_stride 2
+            assert float(it.weights.detach().min()) >= 0 and float(it.weights.detach().max()) <= 1
+            assert torch.isfinite(it.T_m2c.data).all()
+    assert len(out.poses) == 4 and torch.equal(out.T_final.data, out.poses[-1].data)
+    assert torch.equal(out.cycles[1].T_ref.data, out.cycles[0].iterations[-1].T_m2c.detach().data)
+
+
+def test_gradients_reach_every_learned_part(batch, objects, renderer):
+    model = build(overrides=TINY)
+    out, objs = run(model, batch, objects, renderer)
+    total, terms = loss_of(out, batch, objs)
+    assert all(torch.isfinite(v).all() for v in terms.values())
+    total.mean().backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
+    assert not missing, missing
+    # the pose loss alone reaches the descriptors through the similarity weights and the LM
+    model.zero_grad()
+    out, objs = run(model, batch, objects, renderer)
+    total, _ = loss_of(out, batch, objs, w_corr=0.0, w_desc=0.0)
+    total.mean().backward()
+    assert model.similarity.raw_sigma.grad.abs() > 0
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.descriptor_2d.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.context_encoder.parameters())
+
+
+def test_samples_do_not_interact(batch, objects, renderer):
+    model = build(overrides=TINY).eval()
+    with torch.no_grad():
+        out, _ = run(model, batch, objects, renderer)
+        single = {k: v[2:3] for k, v in batch.items()}
+        alone, _ = run(model, single, objects, renderer)
+    assert torch.allclose(out.T_final.data[2], alone.T_final.data[0], atol=1e-4)
+
+
+def test_precomputed_object_features_give_the_same_result(batch, objects, renderer):
+    model = build(overrides=TINY).eval()
+    objs = [objects[int(i)] for i in batch["obj_index"]]
+    points = torch.stack([o.points for o in objs])
+    diameter = torch.tensor([o.diameter for o in objs])
+    with torch.no_grad():
+        features = model.encode_objects(points, diameter)
+        a, _ = run(model, batch, objects, renderer, object_features=features)
+        b, _ = run(model, batch, objects, renderer)
+    assert torch.allclose(a.T_final.data, b.T_final.data, atol=1e-6)
+
+
+@pytest.mark.parametrize("overrides", [
+    ["model.rectify=false"],
+    ["model.similarity.disabled=true", "model.descriptor_3d=null", "model.descriptor_2d=null"],
+    ["model.context_mode=none", "model.context_dim=0", "model.context_encoder=null"],
+    ["model.context_mode=2d", "model.context_encoder._target_=rnnpose.models.encoder.ContextEncoder2D",
+     "+model.context_encoder.hidden_dim=64", "+model.context_encoder.context_dim=64",
+     "~model.context_encoder.out_dim", "~model.context_encoder.scale", "~model.context_encoder.widths",
+     "~model.context_encoder.subsampling",
+     "+model.context_encoder.channels=[32,48,64]"],
+])
+def test_ablation_variants_run(overrides, batch, objects, renderer):
+    model = build(overrides=TINY + overrides)
+    out, objs = run(model, batch, objects, renderer)
+    total, _ = loss_of(out, batch, objs)
+    total.mean().backward()
+    if model.similarity.disabled:
+        it = out.cycles[0].iterations[0]
+        assert torch.equal(it.weights, out.cycles[0].render_mask[:, ::2, ::2].float())
+
+
+def test_oracle_recovers_the_true_pose_from_robustness_noise(objects, renderer):
+    """The geometric core is exact: with the true field, ADD(-S) < 0.02d on >= 99% of samples."""
+    dataset = SyntheticPoseDataset(objects, renderer, length=100, split="test", noise=PAPER_ROBUST, patch_size=256,
+                                   occlusion=None)
+    oracle = RNNPose(image_encoder=None, update_block=None, flow_source="oracle", crop_size=128)
+    errors, diameters = [], []
+    loader = torch.utils.data.DataLoader(dataset, batch_size=20)
+    for b in loader:
+        out, objs = run(oracle, b, objects, renderer, T_gt=b["T_gt"])
+        for i, obj in enumerate(objs):
+            errors.append(float(add_s_error(out.T_final.matrix()[i:i + 1].double(), b["T_gt"][i:i + 1].double(),
+                                            obj.eval_points.double(), obj.symmetric)))
+            diameters.append(obj.diameter)
+    ok = sum(e < 0.02 * d for e, d in zip(errors, diameters))
+    assert ok >= 99, f"{ok}/100 within 0.02d; worst {max(errors):.4f} m"
+
+
+def test_oracle_and_bad_inputs_fail_clearly(batch, objects, renderer):
+    oracle = RNNPose(image_encoder=None, update_block=None, flow_source="oracle", crop_size=64)
+    with pytest.raises(ValueError, match="needs T_gt"):
+        run(oracle, batch, objects, renderer)
+    with pytest.raises(ValueError, match="multiple of 8"):
+        RNNPose(image_encoder=None, update_block=None, flow_source="oracle", crop_size=60)
+    with pytest.raises(InstantiationException, match="correlation"):
+        build(overrides=["model.update_block.corr_channels=100"])
+    with pytest.raises(ValueError, match="image_encoder"):
+        RNNPose(image_encoder=None, update_block=None)
+
+
+def test_classical_flow_finds_a_shift():
+    torch.manual_seed(0)
+    base = torch.nn.functional.interpolate(torch.rand(1, 3, 16, 16), size=(96, 96), mode="bicubic").clamp(0, 1)
+    shifted = torch.roll(base, shifts=(2, 3), dims=(2, 3))  # content moves by (+3, +2) px
+    flow = dis_flow(base, shifted)
+    centre = flow[0, :, 30:66, 30:66].flatten(1).median(dim=1).values
+    assert torch.allclose(centre, torch.tensor([3.0, 2.0]), atol=0.3)
+
+
+def test_model_alignment_loss_properties(objects):
+    obj = objects[objects.index("can")]  # continuous symmetry about z
+    points = obj.points[None].double()
+    T_gt = Pose.from_Rt(torch.eye(3, dtype=torch.float64)[None], torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64))
+    spin = Pose.exp(torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, 0.7]], dtype=torch.float64))
+    T_sym = T_gt @ spin  # the can turned about its own axis
+    plain = model_alignment_loss(T_sym, T_gt, points)
+    closest = model_alignment_loss(T_sym, T_gt, points, symmetric=torch.tensor([True]))
+    tilt = Pose.exp(torch.tensor([[0.0, 0.0, 0.0, 0.7, 0.0, 0.0]], dtype=torch.float64))  # not a symmetry
+    tilted = model_alignment_loss(T_gt @ tilt, T_gt, points, symmetric=torch.tensor([True]))
+    # what remains for the symmetric pose is the spacing of the 512 sampled points
+    assert float(plain) > 0.01 and float(closest) < 0.25 * float(plain) and float(tilted) > 2 * float(closest)
+    assert float(model_alignment_loss(T_gt, T_gt, points)) == 0.0
+
+    xi = (0.01 * torch.randn(1, 6, dtype=torch.float64)).requires_grad_()
+    torch.autograd.gradcheck(lambda x: model_alignment_loss(Pose.exp(x) @ T_gt, T_gt, points[:, :32]), (xi,))
+
+
+def test_correspondence_loss_gradcheck_and_masking():
+    flow = torch.randn(2, 2, 5, 5, dtype=torch.float64, requires_grad=True)
+    gt = torch.randn(2, 2, 5, 5, dtype=torch.float64)
+    valid = torch.rand(2, 5, 5) > 0.3
+    valid[1] = False
+    torch.autograd.gradcheck(lambda f: correspondence_loss(f, gt, valid), (flow,))
+    loss = correspondence_loss(flow, gt, valid)
+    assert float(loss[1]) == 0.0
+    expected = (flow - gt).abs().sum(1)[0][valid[0]].mean()
+    assert torch.allclose(loss[0], expected)
