@@ -1,4 +1,4 @@
-"""Circle loss and the descriptor loss of Eq. 9."""
+"""Circle loss and the descriptor loss of Eq. 8."""
 
 import math
 

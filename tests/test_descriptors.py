@@ -1,4 +1,4 @@
-"""3D / 2D descriptor networks, the 3D context encoder and the similarity score of Eq. 7."""
+"""3D / 2D descriptor networks, the 3D context encoder and the similarity score of Eq. 3."""
 
 import math
 

@@ -161,7 +161,9 @@ def test_object_model_defaults():
     box = trimesh.creation.box((0.1, 0.1, 0.1))
     obj = ObjectModel.from_mesh("box", box, num_points=64)
     assert obj.points.shape == (64, 3) and obj.points.dtype == torch.float32
-    assert obj.eval_points is obj.points
+    assert obj.eval_points.shape == (4096, 3)  # dense random samples for ADD-S
+    assert torch.equal(ObjectModel.from_mesh("box", box, num_points=64).eval_points, obj.eval_points)
+    assert ObjectModel("raw", box, obj.points, diameter=0.1, symmetric=False).eval_points is obj.points
     assert obj.diameter == pytest.approx(np.sqrt(0.03))
     assert not obj.symmetric
     half_turn = np.stack([np.eye(4), rotation_about_axis(np.pi, (0, 0, 1))])

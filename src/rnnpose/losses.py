@@ -5,7 +5,7 @@ Model alignment L_ma: L1 between model points under each iteration's pose and th
 and the field of Eq. 1 under the true pose. The weighted sum over iterations and cycles is
 :class:`RNNPoseLoss`.
 
-Descriptor loss (Eq. 9): circle loss (Sun et al., "Circle Loss", CVPR 2020) in the distance form
+Descriptor loss (Eq. 8): circle loss (Sun et al., "Circle Loss", CVPR 2020) in the distance form
 used by D3Feat (Bai et al., CVPR 2020) and the RNNPose code, on distances between unit
 descriptors, with log-scale 16, optima 0.1 / 1.4 and margins 0.1 / 1.4.
 """
@@ -19,6 +19,7 @@ from torch import Tensor
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import crop_image
 from rnnpose.geometry.fields import pixel_grid, pose_induced_field
+from rnnpose.geometry.symmetry import closest_symmetric_pose
 
 
 def descriptor_distance(a: Tensor, b: Tensor) -> Tensor:
@@ -103,7 +104,7 @@ def descriptor_loss(
     pos_margin: float = 0.1,
     neg_margin: float = 1.4,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """Descriptor loss, paper Eq. 9, on sampled pixels of the observed image.
+    """Descriptor loss, paper Eq. 8, on sampled pixels of the observed image.
 
     Foreground anchors (up to `num_samples` pixels): positives are the 3D descriptors of model
     points within `pos_radius` of the pixel's ground-truth model point, negatives those beyond
@@ -188,7 +189,7 @@ def descriptor_loss(
 
 
 def model_alignment_loss(T_pred: Pose, T_gt: Pose, points: Tensor, symmetric: Tensor | None = None) -> Tensor:
-    """L_ma for one iteration: mean L1 distance of the model points under `T_pred` and `T_gt`.
+    """L_ma (Eq. 7) for one iteration: mean L1 distance of the model points under `T_pred` and `T_gt`.
 
     Args:
         T_pred, T_gt: poses, batch B. points: B x N x 3 model points (metres).
@@ -252,7 +253,8 @@ class RNNPoseLoss:
                                 num_bg_samples=num_bg_samples)
 
     def __call__(self, output, T_gt: Pose, points: Tensor, diameter: Tensor, symmetric: Tensor, K: Tensor,
-                 depth_gt: Tensor | None = None, mask_gt: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+                 depth_gt: Tensor | None = None, mask_gt: Tensor | None = None,
+                 symmetries: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """Per-sample total `B` and the per-sample terms.
 
         Args:
@@ -260,12 +262,17 @@ class RNNPoseLoss:
             T_gt: true poses (batch B); points: B x N x 3 model points; diameter: B; symmetric: B bool.
             K: B x 3 x 3 intrinsics of the observed patch; depth_gt, mask_gt: B x P x P of the
                 observed patch, needed by L_desc.
+            symmetries: `stack_symmetries` of the objects (B x S x 4 x 4, B x S); with them the
+                ground-truth field of each cycle aims at the symmetric pose nearest its reference.
         """
         zero = points.new_zeros(points.shape[0])
         terms = {"loss_ma": zero, "loss_corr": zero, "loss_desc": zero}
         sym = symmetric if self.symmetric_aware else None
         for cycle in output.cycles:
-            flow_gt, valid = (ground_truth_flow(cycle.render_depth, cycle.camera, cycle.T_ref, T_gt)
+            T_target = T_gt
+            if symmetries is not None and self.symmetric_aware:
+                T_target = closest_symmetric_pose(T_gt, cycle.T_ref, *symmetries, points[:, :256])
+            flow_gt, valid = (ground_truth_flow(cycle.render_depth, cycle.camera, cycle.T_ref, T_target)
                               if self.w_corr else (None, None))
             for it in cycle.iterations:
                 if self.w_ma:

@@ -3,7 +3,7 @@
 - `Descriptor3D`: a KPConv U-Net on the model points, unit descriptors per point.
 - `Descriptor2D`: a SuperPoint-like VGG encoder (DeTone et al., CVPRW 2018) to 1/8 resolution and a
   U-Net decoder back to **full** resolution (as in the RNNPose code), unit descriptors per pixel.
-- `SimilarityScore`: Eq. 7, w = exp(-|1 - d_M(x)^T d_I(C(x))| / sigma) on foreground reference pixels.
+- `SimilarityScore`: Eq. 3, w = exp(-|1 - d_M(x)^T d_I(C(x))| / sigma) on foreground reference pixels.
 """
 
 from __future__ import annotations
@@ -179,7 +179,7 @@ def sample_at(values: Tensor, coords: Tensor) -> Tensor:
 
 
 class SimilarityScore(nn.Module):
-    """Eq. 7: w(x) = exp(-|1 - <d_M(x), d_I(C(x))>| / sigma) * mask(x), with learnable sigma > 0.
+    """Eq. 3: w(x) = exp(-|1 - <d_M(x), d_I(C(x))>| / sigma) * mask(x), with learnable sigma > 0.
 
     sigma = min_sigma + softplus(raw): positive for any raw value, initialised to `init_sigma`
     (1 in the paper). Correspondences that land outside the observed crop get weight 0: there is

@@ -6,8 +6,8 @@
         render the 3D context and 3D descriptors into the reference view
         for t = 1..N:                                     recurrent iterations (paper: 4)
             flow_t  = GRU(corr(x + flow), flow, context)   the field C_t
-            w_t     = similarity(D_M, D_I(C_t)) * mask    Eq. 7
-            T_delta = LM(C_t, w_t, X_ref)                 Eq. 5-8
+            w_t     = similarity(D_M, D_I(C_t)) * mask    Eq. 3
+            T_delta = LM(C_t, w_t, X_ref)                 Eq. 4-6
             flow    = pi(T_delta X_ref) - x               rectification (Sec. 3.2.2)
         T_{k+1} = T_delta @ T_k
 
@@ -27,6 +27,8 @@ from torch import Tensor, nn
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import crop_image, zoom_in_window
 from rnnpose.geometry.fields import pixel_grid, pose_induced_field
+from rnnpose.geometry.symmetry import closest_symmetric_pose
+from rnnpose.objects.registry import stack_symmetries
 from rnnpose.render.base import Renderer
 from rnnpose.render.features import render_features
 from rnnpose.solver.damping import Damping
@@ -41,6 +43,8 @@ from .outputs import CycleOutput, IterationOutput, RefinerOutput
 from .update import UpdateBlock, upsample_flow
 
 STRIDE = 8  # feature maps are at 1/8 of the crop resolution
+MIN_DEPTH = 0.05  # metres: a pose estimate must keep the object's origin in front of this plane
+SYMMETRY_POINTS = 256  # model points (a farthest-point prefix) that pick the nearest symmetric pose
 
 
 class ContextMode(str, enum.Enum):
@@ -72,7 +76,7 @@ class RNNPose(nn.Module):
         context_mode: where the GRU's context comes from (`3d`, `2d`, `none`).
         context_encoder: `Context3DEncoder` for `3d`, `ContextEncoder2D` for `2d`, None for `none`.
         descriptor_3d, descriptor_2d: the hybrid descriptor networks (None with a disabled similarity).
-        similarity: the similarity score of Eq. 7 (`disabled` for the `no_sim_score` ablation).
+        similarity: the similarity score of Eq. 3 (`disabled` for the `no_sim_score` ablation).
         hidden_dim: GRU hidden channels; context_dim: channels of the GRU's context input (0 for `none`).
         corr_levels, corr_radius: correlation pyramid levels and lookup radius.
         num_cycles, num_iterations: rendering cycles K and recurrent iterations N per cycle.
@@ -185,10 +189,12 @@ class RNNPose(nn.Module):
         assert P == P2 and K.shape == (B, 3, 3) and len(objects) == B, "image B x 3 x P x P, K B x 3 x 3, B objects"
         device, dtype = image.device, image.dtype
         T_k = (T_init if isinstance(T_init, Pose) else Pose.from_4x4(T_init)).to(device=device, dtype=dtype)
+        symmetries = None
         if self.flow_source is FlowSource.ORACLE:
             if T_gt is None:
                 raise ValueError("the oracle flow source needs T_gt")
             T_gt = (T_gt if isinstance(T_gt, Pose) else Pose.from_4x4(T_gt)).to(device=device, dtype=dtype)
+            symmetries = [x.to(device) for x in stack_symmetries(objects)]
         points = torch.stack([obj.points for obj in objects]).to(device=device, dtype=dtype)  # B x N x 3
         diameter = torch.tensor([obj.diameter for obj in objects], device=device, dtype=dtype)
         if object_features is None:
@@ -197,7 +203,10 @@ class RNNPose(nn.Module):
 
         cycles = []
         for _ in range(self.num_cycles):
-            cycle = self._cycle(image, patch_camera, T_k, objects, points, renderer, object_features, T_gt)
+            # the oracle aims at the symmetric twin of the true pose nearest the current estimate
+            target = (closest_symmetric_pose(T_gt, T_k, *symmetries, points[:, :SYMMETRY_POINTS])
+                      if symmetries is not None else None)
+            cycle = self._cycle(image, patch_camera, T_k, objects, points, renderer, object_features, target)
             cycles.append(cycle)
             T_k = cycle.iterations[-1].T_m2c.detach()  # re-render at the new estimate; no gradient across cycles
         return RefinerOutput(cycles=cycles, T_final=cycles[-1].iterations[-1].T_m2c)
@@ -254,9 +263,17 @@ class RNNPose(nn.Module):
             else:
                 weights = valid_s.to(image.dtype)
             # Each iteration's LM starts from the previous pose; its gradient stays within the iteration.
+            T_start = T_delta.detach()
             T_delta, failed = solve(corr.flatten(1, 2), X_s.flatten(1, 2), weights.flatten(1, 2), camera,
-                                    T_init=T_delta.detach(), num_steps=self.lm_steps, damping=self.lm_damping,
+                                    T_init=T_start, num_steps=self.lm_steps, damping=self.lm_damping,
                                     mask=valid_s.flatten(1, 2))
+            # A solve that throws the object behind the camera, or farther than its own distance
+            # (a wild field), keeps the previous pose and is reported as failed.
+            moved = T_delta @ T_ref
+            sane = ((moved.t[..., 2] > MIN_DEPTH) & torch.isfinite(moved.data).all(-1)
+                    & ((moved.t - T_ref.t).norm(dim=-1) <= T_ref.t.norm(dim=-1)))
+            T_delta = Pose(torch.where(sane[..., None], T_delta.data, T_start.data))
+            failed = failed | ~sane
             cycle.iterations.append(IterationOutput(T_m2c=T_delta @ T_ref, T_delta=T_delta, flow=flow,
                                                     weights=weights, failed=failed))
             if learned and self.rectify:

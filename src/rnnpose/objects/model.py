@@ -72,12 +72,17 @@ class ObjectModel:
         symmetric: bool | None = None,
         eval_points: np.ndarray | torch.Tensor | None = None,
         seed: int = 0,
+        num_eval_points: int = 4096,
     ) -> "ObjectModel":
         """Build a model from a mesh in metres.
 
         `diameter` defaults to the one computed from the vertices; `symmetric` defaults to
-        whether `symmetries` holds a transformation other than the identity.
+        whether `symmetries` holds a transformation other than the identity. `eval_points`
+        defaults to `num_eval_points` random surface samples: ADD-S matches closest points, so
+        its points must be dense, or a correct symmetric pose scores the sampling gap.
         """
+        if eval_points is None:
+            eval_points = sample_surface_points(mesh, num_eval_points, seed=seed + 1, method="random")
         if symmetric is None:
             symmetric = symmetries is not None and _has_non_identity(symmetries)
         return cls(

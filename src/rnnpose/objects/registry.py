@@ -88,3 +88,18 @@ class ObjectRegistry(Sequence[ObjectModel]):
     def symmetric(self) -> torch.Tensor:
         """`num_obj` bool: closest-point (ADD-S) variant for these objects."""
         return self._symmetric
+
+
+def stack_symmetries(objects: Sequence[ObjectModel]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The symmetries of B objects, padded: `B x S x 4 x 4` and a `B x S` validity mask.
+
+    An object without symmetries contributes the identity alone.
+    """
+    sets = [obj.symmetries if obj.symmetries is not None else torch.eye(4)[None] for obj in objects]
+    S = max(len(s) for s in sets)
+    stacked = torch.eye(4).repeat(len(sets), S, 1, 1)
+    valid = torch.zeros(len(sets), S, dtype=torch.bool)
+    for i, s in enumerate(sets):
+        stacked[i, : len(s)] = s
+        valid[i, : len(s)] = True
+    return stacked, valid

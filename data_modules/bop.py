@@ -1,0 +1,188 @@
+"""Real images in BOP format (LINEMOD, Occlusion-LINEMOD, YCB-Video) for refinement.
+
+A BOP split folder holds one folder per scene with `rgb/`, `scene_gt.json` and
+`scene_camera.json`. Each sample is one annotated object instance: the observed patch `P x P`
+cut out of the full frame around the initial pose (the same window and intrinsics as
+:class:`~rnnpose.data_modules.synthetic.SyntheticPoseDataset`), with `T_gt`. Initial poses come
+from a BOP results CSV (the highest-score row per image and object), or from the ground truth
+disturbed with a `PoseNoise` (the paper's robustness protocol).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from PIL import Image
+from torch.utils.data import DataLoader, Dataset
+
+from rnnpose.geometry import Camera, Pose
+from rnnpose.geometry.crops import crop_image, zoom_in_window
+from rnnpose.geometry.perturb import PoseNoise, perturb_pose
+from rnnpose.objects import (
+    ObjectRegistry,
+    best_estimates,
+    bop_object_id,
+    bop_object_name,
+    load_bop_models,
+    read_bop_results_csv,
+    read_scene_camera,
+    read_scene_gt,
+)
+
+RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+# An initial pose for instances the estimator missed: the object 1 m in front of the camera.
+# The refiner runs on it like on any other, and the sample counts as wrong (`has_init` False).
+_MISSING_INIT = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0], [0, 0, 0, 1.0]])
+
+
+@dataclass(frozen=True)
+class _Instance:
+    scene_id: int
+    im_id: int
+    rgb: Path
+    K: np.ndarray
+    obj_index: int
+    T_gt: np.ndarray
+    T_init: np.ndarray | None
+
+
+def _rgb_path(folder: Path, im_id: int) -> Path:
+    for suffix in RGB_SUFFIXES:
+        path = folder / f"{im_id:06d}{suffix}"
+        if path.is_file():
+            return path
+    raise FileNotFoundError(f"image {im_id} not found in {folder} (expected {im_id:06d}.png or .jpg)")
+
+
+def scan_split(split_dir: Path, objects: ObjectRegistry, scene_ids=None) -> list[tuple[int, int, Path, np.ndarray, int, np.ndarray]]:
+    """Every annotated instance of a known object: (scene, image, rgb path, K, obj_index, T_gt)."""
+    split_dir = Path(split_dir)
+    if not split_dir.is_dir():
+        raise FileNotFoundError(f"BOP split folder {split_dir} does not exist")
+    scenes = sorted(p for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    if scene_ids is not None:
+        scenes = [p for p in scenes if int(p.name) in set(scene_ids)]
+    if not scenes:
+        raise ValueError(f"{split_dir} holds no BOP scene folders (six-digit names with scene_gt.json inside)")
+    names = set(objects.names)
+    rows = []
+    for scene in scenes:
+        for required in ("scene_gt.json", "scene_camera.json", "rgb"):
+            if not (scene / required).exists():
+                raise FileNotFoundError(f"{scene} is not a BOP scene folder: {required} is missing")
+        gts, cameras = read_scene_gt(scene / "scene_gt.json"), read_scene_camera(scene / "scene_camera.json")
+        for im_id, instances in sorted(gts.items()):
+            if im_id not in cameras:
+                raise KeyError(f"{scene}/scene_camera.json has no camera for image {im_id}")
+            rgb = _rgb_path(scene / "rgb", im_id)
+            for inst in instances:
+                name = bop_object_name(inst.obj_id)
+                if name in names:
+                    rows.append((int(scene.name), im_id, rgb, cameras[im_id], objects.index(name), inst.T_m2c))
+    return rows
+
+
+class BopRefinementDataset(Dataset):
+    """Object instances of a BOP split with initial poses.
+
+    Args:
+        split_dir: the split folder (e.g. `.../lmo/test`).
+        objects: the registry of the split's objects (BOP names `obj_000001`...).
+        init_poses: a BOP results CSV of initial poses; instances without a row get `has_init` False.
+        noise: without `init_poses`, disturb the ground truth with this noise instead (seeded per instance).
+        patch_size, patch_padding: the observed patch around the initial pose.
+        scene_ids: restrict to these scenes.
+        seed: base seed of the noise.
+    """
+
+    def __init__(self, split_dir: str | Path, objects: ObjectRegistry, init_poses: str | Path | None = None,
+                 noise: PoseNoise | None = None, patch_size: int = 320, patch_padding: float = 0.5,
+                 scene_ids=None, seed: int = 0) -> None:
+        if (init_poses is None) == (noise is None):
+            raise ValueError("give exactly one source of initial poses: init_poses (a results CSV) or noise")
+        self.objects, self.noise, self.seed = objects, noise, int(seed)
+        self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
+        estimates = best_estimates(read_bop_results_csv(init_poses)) if init_poses is not None else None
+        self.instances = []
+        for scene_id, im_id, rgb, K, obj_index, T_gt in scan_split(Path(split_dir), objects, scene_ids):
+            T_init = None
+            if estimates is not None:
+                est = estimates.get((scene_id, im_id, bop_object_id(objects[obj_index].name)))
+                T_init = est.T_m2c if est is not None else None
+            self.instances.append(_Instance(scene_id, im_id, rgb, K, obj_index, T_gt, T_init))
+        if not self.instances:
+            raise ValueError(f"{split_dir}: no annotated instance of the objects {objects.names}")
+
+    def __len__(self) -> int:
+        return len(self.instances)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        inst = self.instances[index]
+        T_gt = Pose.from_4x4(torch.from_numpy(inst.T_gt))
+        has_init = self.noise is not None or inst.T_init is not None
+        if self.noise is not None:
+            generator = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
+            T_init = perturb_pose(T_gt, self.noise, generator)
+        else:
+            T_init = Pose.from_4x4(torch.from_numpy(inst.T_init if has_init else _MISSING_INIT))
+        try:
+            image = np.asarray(Image.open(inst.rgb).convert("RGB"), dtype=np.float32) / 255.0
+        except OSError as error:
+            raise ValueError(f"cannot read {inst.rgb}: {error}") from error
+        image_t = torch.from_numpy(image).permute(2, 0, 1)[None].double()  # 1 x 3 x H x W
+        camera = Camera.from_K(torch.from_numpy(inst.K), (image.shape[1], image.shape[0]))
+        points = self.objects[inst.obj_index].points.double()[None]
+        box = zoom_in_window(T_init.unsqueeze(0), camera, points, padding=self.patch_padding)
+        patch, patch_camera = crop_image(image_t, camera, box, self.patch_size)
+        return {
+            "image": patch[0].float().clamp(0, 1),
+            "K": patch_camera.K[0].float(),
+            "T_init": T_init.matrix().float(),
+            "T_gt": T_gt.matrix().float(),
+            "obj_index": torch.tensor(inst.obj_index, dtype=torch.long),
+            "has_init": torch.tensor(has_init),
+            "scene_id": torch.tensor(inst.scene_id),
+            "im_id": torch.tensor(inst.im_id),
+        }
+
+
+class BopDataModule(L.LightningDataModule):
+    """Evaluation on a BOP split (`val` and `test` read the same instances).
+
+    Args:
+        root: the dataset folder (holding `models/`, and the split folder).
+        split: the split folder name under `root` (`test`, `test_primesense`...).
+        models_dir, eval_models_dir: model folders relative to `root` (eval: vertices for metrics).
+        init_poses: a BOP results CSV (absolute, or relative to `root`); or `noise` on the ground truth.
+        num_points: surface points per object model.
+        batch_size, num_workers, patch_size, patch_padding, scene_ids, seed: as the dataset.
+    """
+
+    def __init__(self, root: str, split: str = "test", models_dir: str = "models",
+                 eval_models_dir: str | None = "models_eval", init_poses: str | None = None,
+                 noise: PoseNoise | None = None, num_points: int = 2048, batch_size: int = 8,
+                 num_workers: int = 0, patch_size: int = 320, patch_padding: float = 0.5, scene_ids=None,
+                 seed: int = 0) -> None:
+        super().__init__()
+        root_path = Path(root)
+        if not root_path.is_dir():
+            raise FileNotFoundError(f"BOP dataset folder {root_path} does not exist")
+        eval_dir = root_path / eval_models_dir if eval_models_dir and (root_path / eval_models_dir).is_dir() else None
+        self.objects = load_bop_models(root_path / models_dir, eval_models_dir=eval_dir, num_points=num_points)
+        csv = None if init_poses is None else (Path(init_poses) if Path(init_poses).is_absolute() else root_path / init_poses)
+        self.dataset = BopRefinementDataset(root_path / split, self.objects, csv, noise, patch_size, patch_padding,
+                                            scene_ids, seed)
+        self.batch_size, self.num_workers = int(batch_size), int(num_workers)
+
+    def _loader(self) -> DataLoader:
+        return DataLoader(self.dataset, batch_size=self.batch_size, shuffle=False, num_workers=self.num_workers)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader()
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader()
