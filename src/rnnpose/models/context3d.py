@@ -7,67 +7,30 @@ The features depend only on the object, so they can be computed once per object 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
-from rnnpose.models.kpconv import NormKind
 from rnnpose.models.kpconv_unet import ObjectPointNet
 
 
-class Context3DEncoder(nn.Module):
+class Context3DEncoder(ObjectPointNet):
     """Per-point context features of an object model: B x N x 3 metres -> B x N x out_dim.
 
     Args:
         out_dim: context channels; 256 in the paper (128 hidden + 128 input), e.g. 128 for a small model.
         scale: output multiplier; 0.1 as in the paper code, keeping the initial tanh / relu inputs small.
-        in_dim, widths, decoder_widths, first_radius, blocks_per_level, num_kernel_points,
-        max_neighbors, norm, subsampling: as `KPConvUNet` (points are normalised by the object diameter first).
+        **kwargs: the U-Net's settings (`KPConvUNet`: widths, first_radius, subsampling, ...); the
+            points are normalised by the object diameter first.
     """
 
-    def __init__(
-        self,
-        *,
-        out_dim: int = 256,
-        scale: float = 0.1,
-        in_dim: int = 1,
-        widths: Sequence[int] = (128, 256, 512, 1024),
-        decoder_widths: Sequence[int] | None = None,
-        first_radius: float = 0.1,
-        blocks_per_level: int | Sequence[int] = 1,
-        num_kernel_points: int = 15,
-        max_neighbors: int = 32,
-        norm: NormKind | str = NormKind.GROUP,
-        subsampling: str = "fps",
-    ) -> None:
-        super().__init__()
-        self.out_dim = out_dim
+    def __init__(self, *, out_dim: int = 256, scale: float = 0.1, **kwargs) -> None:
+        super().__init__(out_dim=out_dim, **kwargs)
         self.scale = scale
-        self.net = ObjectPointNet(
-            out_dim=out_dim,
-            in_dim=in_dim,
-            widths=widths,
-            decoder_widths=decoder_widths,
-            first_radius=first_radius,
-            blocks_per_level=blocks_per_level,
-            num_kernel_points=num_kernel_points,
-            max_neighbors=max_neighbors,
-            norm=norm,
-            subsampling=subsampling,
-        )
 
     def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None) -> Tensor:
-        """
-        Args:
-            points: B x N x 3 model points in metres.
-            features: B x N x C_in point features (ones if None).
-            diameter: B object diameters in metres (computed from the points if None).
-        Returns:
-            B x N x out_dim context features.
-        """
-        return self.scale * self.net(points, features, diameter)
+        """points B x N x 3 metres, features B x N x C_in | None (ones), diameter B | None -> B x N x out_dim."""
+        return self.scale * super().forward(points, features, diameter)
 
 
 def split_context(

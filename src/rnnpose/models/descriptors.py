@@ -16,51 +16,23 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from rnnpose.models.kpconv import NormKind
 from rnnpose.models.kpconv_unet import ObjectPointNet
 
 
-class Descriptor3D(nn.Module):
+class Descriptor3D(ObjectPointNet):
     """Unit descriptors of object model points: B x N x 3 metres -> B x N x out_dim (L2-normalised).
 
     Args:
         out_dim: descriptor size (32 in the paper).
-        in_dim, widths, decoder_widths, first_radius, blocks_per_level, num_kernel_points,
-        max_neighbors, norm, subsampling: as `KPConvUNet` (points are normalised by the object diameter first).
+        **kwargs: the U-Net's settings (`KPConvUNet`); points are normalised by the object diameter first.
     """
 
-    def __init__(
-        self,
-        *,
-        out_dim: int = 32,
-        in_dim: int = 1,
-        widths: Sequence[int] = (128, 256, 512, 1024),
-        decoder_widths: Sequence[int] | None = None,
-        first_radius: float = 0.1,
-        blocks_per_level: int | Sequence[int] = 1,
-        num_kernel_points: int = 15,
-        max_neighbors: int = 32,
-        norm: NormKind | str = NormKind.GROUP,
-        subsampling: str = "fps",
-    ) -> None:
-        super().__init__()
-        self.out_dim = out_dim
-        self.net = ObjectPointNet(
-            out_dim=out_dim,
-            in_dim=in_dim,
-            widths=widths,
-            decoder_widths=decoder_widths,
-            first_radius=first_radius,
-            blocks_per_level=blocks_per_level,
-            num_kernel_points=num_kernel_points,
-            max_neighbors=max_neighbors,
-            norm=norm,
-            subsampling=subsampling,
-        )
+    def __init__(self, *, out_dim: int = 32, **kwargs) -> None:
+        super().__init__(out_dim=out_dim, **kwargs)
 
     def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None) -> Tensor:
         """points B x N x 3 metres, features B x N x C_in | None, diameter B | None -> B x N x out_dim."""
-        return F.normalize(self.net(points, features, diameter), dim=-1)
+        return F.normalize(super().forward(points, features, diameter), dim=-1)
 
 
 class Norm2dKind(str, Enum):

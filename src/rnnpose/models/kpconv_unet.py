@@ -192,44 +192,15 @@ def normalize_object_points(points: Tensor, diameter: Tensor | None = None) -> T
     return (points - centre) / d[:, None, None]
 
 
-class ObjectPointNet(nn.Module):
+class ObjectPointNet(KPConvUNet):
     """KPConv U-Net on object model points given in metres (normalised inside, so the network sees
     every object at unit size, as in the paper: "normalised by the object size").
 
     Arguments are those of `KPConvUNet`; `in_dim` defaults to 1 (constant features).
     """
 
-    def __init__(
-        self,
-        *,
-        out_dim: int,
-        in_dim: int = 1,
-        widths: Sequence[int] = (128, 256, 512, 1024),
-        decoder_widths: Sequence[int] | None = None,
-        first_radius: float = 0.1,
-        subsample_ratio: int = 4,
-        blocks_per_level: int | Sequence[int] = 1,
-        num_kernel_points: int = 15,
-        max_neighbors: int = 32,
-        sigma_ratio: float = 0.8,
-        norm: NormKind | str = NormKind.GROUP,
-        subsampling: str = "fps",
-    ) -> None:
-        super().__init__()
-        self.unet = KPConvUNet(
-            in_dim=in_dim,
-            out_dim=out_dim,
-            widths=widths,
-            decoder_widths=decoder_widths,
-            first_radius=first_radius,
-            subsample_ratio=subsample_ratio,
-            blocks_per_level=blocks_per_level,
-            num_kernel_points=num_kernel_points,
-            max_neighbors=max_neighbors,
-            sigma_ratio=sigma_ratio,
-            norm=norm,
-            subsampling=subsampling,
-        )
+    def __init__(self, *, out_dim: int, in_dim: int = 1, **kwargs) -> None:
+        super().__init__(in_dim=in_dim, out_dim=out_dim, **kwargs)
 
     def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None) -> Tensor:
         """
@@ -241,5 +212,5 @@ class ObjectPointNet(nn.Module):
             B x N x C_out.
         """
         if features is None:
-            features = points.new_ones(*points.shape[:2], self.unet.in_dim)
-        return self.unet(normalize_object_points(points, diameter), features)
+            features = points.new_ones(*points.shape[:2], self.in_dim)
+        return super().forward(normalize_object_points(points, diameter), features)
