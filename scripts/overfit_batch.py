@@ -66,7 +66,7 @@ def overfit(steps: int, batch_size: int, lr: float, overrides: list[str], every:
         errors = relative_errors(output.T_final.matrix().detach(), batch, objects)
         history.append((loss.item(), errors))
         if verbose and step % every == 0:
-            parts = " ".join(f"{k}={float(v.mean()):.3f}" for k, v in terms.items())
+            parts = " ".join(f"{k}={v.mean().item():.3f}" for k, v in terms.items())
             print(f"step {step:4d}  loss {float(loss):9.3f}  ({parts})  ADD(-S)/d "
                   + " ".join(f"{e:.4f}" for e in errors) + f"  [{time.time() - start:.0f}s]", flush=True)
         if step == steps:
