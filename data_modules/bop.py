@@ -157,16 +157,20 @@ class BopDataModule(L.LightningDataModule):
         root: the dataset folder (holding `models/`, and the split folder).
         split: the split folder name under `root` (`test`, `test_primesense`...).
         models_dir, eval_models_dir: model folders relative to `root` (eval: vertices for metrics).
-        init_poses: a BOP results CSV (absolute, or relative to `root`); or `noise` on the ground truth.
+        init_poses: a BOP results CSV (absolute, or relative to `root`); without one the
+            ground truth is disturbed with `eval_noise`.
+        eval_noise: the noise of the robustness protocol (used without `init_poses`).
+        train_noise: not used (these real images serve evaluation; training renders synthetic
+            ones); accepted so that every data config takes the same noise settings.
         num_points: surface points per object model.
         batch_size, num_workers, patch_size, patch_padding, scene_ids, seed: as the dataset.
     """
 
     def __init__(self, root: str, split: str = "test", models_dir: str = "models",
                  eval_models_dir: str | None = "models_eval", init_poses: str | None = None,
-                 noise: PoseNoise | None = None, num_points: int = 2048, batch_size: int = 8,
-                 num_workers: int = 0, patch_size: int = 320, patch_padding: float = 0.5, scene_ids=None,
-                 seed: int = 0) -> None:
+                 eval_noise: PoseNoise | None = None, train_noise: PoseNoise | None = None,
+                 num_points: int = 2048, batch_size: int = 8, num_workers: int = 0, patch_size: int = 320,
+                 patch_padding: float = 0.5, scene_ids=None, seed: int = 0) -> None:
         super().__init__()
         root_path = Path(root)
         if not root_path.is_dir():
@@ -174,8 +178,8 @@ class BopDataModule(L.LightningDataModule):
         eval_dir = root_path / eval_models_dir if eval_models_dir and (root_path / eval_models_dir).is_dir() else None
         self.objects = load_bop_models(root_path / models_dir, eval_models_dir=eval_dir, num_points=num_points)
         csv = None if init_poses is None else (Path(init_poses) if Path(init_poses).is_absolute() else root_path / init_poses)
-        self.dataset = BopRefinementDataset(root_path / split, self.objects, csv, noise, patch_size, patch_padding,
-                                            scene_ids, seed)
+        self.dataset = BopRefinementDataset(root_path / split, self.objects, csv, None if csv else eval_noise,
+                                            patch_size, patch_padding, scene_ids, seed)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
 
     def _loader(self) -> DataLoader:

@@ -40,23 +40,23 @@ def test_samples_are_patches_around_the_initial_pose(coarse):
 
 
 def test_noise_protocol_is_deterministic(lmo_sample):
-    dm = BopDataModule(str(lmo_sample), noise=PAPER_ROBUST, batch_size=4, patch_size=64, num_points=256)
+    dm = BopDataModule(str(lmo_sample), eval_noise=PAPER_ROBUST, batch_size=4, patch_size=64, num_points=256)
     a, b = dm.dataset[3], dm.dataset[3]
     assert torch.equal(a["T_init"], b["T_init"]) and not torch.equal(a["T_init"], a["T_gt"])
 
 
 def test_wrong_folders_fail_clearly(lmo_sample, tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        BopDataModule(str(tmp_path / "nowhere"), noise=PAPER_ROBUST)
+        BopDataModule(str(tmp_path / "nowhere"), eval_noise=PAPER_ROBUST)
     broken = tmp_path / "lmo"
     shutil.copytree(lmo_sample / "models", broken / "models")
     (broken / "test" / "000002").mkdir(parents=True)
     with pytest.raises(FileNotFoundError, match="not a BOP scene folder: scene_gt.json is missing"):
-        BopDataModule(str(broken), noise=PAPER_ROBUST, num_points=64)
+        BopDataModule(str(broken), eval_noise=PAPER_ROBUST, num_points=64)
     with pytest.raises(FileNotFoundError, match="no_such.csv"):
         BopDataModule(str(lmo_sample), init_poses="no_such.csv", num_points=64)
     with pytest.raises(ValueError, match="exactly one source"):
-        BopRefinementDataset(lmo_sample / "test", BopDataModule(str(lmo_sample), noise=PAPER_ROBUST,
+        BopRefinementDataset(lmo_sample / "test", BopDataModule(str(lmo_sample), eval_noise=PAPER_ROBUST,
                                                                 num_points=64).objects)
 
 

@@ -1,0 +1,15 @@
+# Real Occlusion-LINEMOD frames in BOP format: the 20-frame sample beside the repository
+# (../shared/data/lmo_sample, or $RNNPOSE_LMO_SAMPLE), or any BOP dataset folder with data.root=...
+# Initial poses from a BOP results CSV (data.init_poses=...), or, with data.init_poses=null,
+# the ground truth disturbed with the eval noise (perturb@data.eval_noise, default paper_robust).
+_target_: rnnpose.data_modules.bop.BopDataModule
+root: ${oc.env:RNNPOSE_LMO_SAMPLE,../shared/data/lmo_sample}   # relative to the working directory
+split: test
+models_dir: models
+eval_models_dir: models_eval
+init_poses: init_poses/coarse_lmo-test.csv
+num_points: 2048
+batch_size: 8
+num_workers: 0
+patch_size: 320
+patch_padding: 0.5
