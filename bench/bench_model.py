@@ -6,7 +6,8 @@ Each configuration runs in its own process (so peak memory is its own): one warm
 `--repeats` timed steps of forward, loss and backward on a batch of synthetic samples. Prints
 one JSON line per configuration: seconds per step and per sample, split into forward / loss /
 backward, and the peak memory of the step (CPU: growth of the peak resident set size over the
-state after warm-up set-up; CUDA: torch.cuda.max_memory_allocated).
+state before the first step, which includes the model and the batch; CUDA:
+torch.cuda.max_memory_allocated).
 """
 
 from __future__ import annotations
@@ -17,6 +18,14 @@ import resource
 import subprocess
 import sys
 import time
+
+
+def _current_rss_mib() -> float:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return 0.0
 
 
 def run_one(config: str, batch_size: int, repeats: int, device: str, patch_size: int) -> dict:
@@ -63,14 +72,14 @@ def run_one(config: str, batch_size: int, repeats: int, device: str, patch_size:
         model.zero_grad(set_to_none=True)
         return t1 - t0, t2 - t1, t3 - t2
 
+    rss_before = _current_rss_mib()
     step()  # warm-up: mesh uploads, allocator
-    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MiB (Linux reports KiB)
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     times = [step() for _ in range(repeats)]
     fwd, loss, bwd = (min(t[i] for t in times) for i in range(3))
     peak = (torch.cuda.max_memory_allocated() / 2**20 if cuda
-            else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss_before)
+            else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss_before)  # Linux: KiB
     return {
         "config": config, "device": device, "batch": batch_size, "crop": model.crop_size,
         "cycles_x_iterations": f"{model.num_cycles}x{model.num_iterations}",
