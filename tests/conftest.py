@@ -5,6 +5,8 @@ import pytest
 
 # Headless rendering through EGL (Mesa's software EGL on CPU machines).
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+# Single-threaded llvmpipe before any test creates a GL context, so forked DataLoader workers can render.
+os.environ.setdefault("LP_NUM_THREADS", "0")
 os.environ.setdefault("WANDB_MODE", "disabled")
 
 REPO = Path(__file__).resolve().parents[1]

@@ -16,6 +16,10 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+# Mesa's llvmpipe threads do not survive fork(): with them a DataLoader worker forked after the
+# parent's first render hangs in its own first render. Single-threaded llvmpipe must be chosen
+# before any GL context of the process exists, so it is set on import.
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 import numpy as np  # noqa: E402
 import pyrender  # noqa: E402
@@ -137,9 +141,6 @@ class _GLContext:
     """The process's EGL context, one offscreen framebuffer (resized on demand) and one scene."""
 
     def __init__(self) -> None:
-        # Mesa's llvmpipe threads do not survive fork(): with them a DataLoader worker forked
-        # after the parent's first render hangs on its own first render.
-        os.environ.setdefault("LP_NUM_THREADS", "0")
         if os.environ.get("PYOPENGL_PLATFORM") == "egl" and "EGL_DEVICE_ID" not in os.environ:
             from pyrender.platforms import egl
             os.environ["EGL_DEVICE_ID"] = str(egl_device_id(os.environ, len(egl.query_devices())))
