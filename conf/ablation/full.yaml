@@ -1,0 +1,2 @@
+# @package _global_
+# The full RNNPose (paper Tab. 4, first row): nothing switched off.

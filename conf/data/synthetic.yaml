@@ -1,0 +1,27 @@
+# On-the-fly synthetic samples of the built-in objects (DESIGN.md §4). Initial-pose noise comes
+# from the perturb group: perturb@data.train_noise (default deepim_train) and
+# perturb@data.eval_noise (default paper_robust).
+_target_: rnnpose.data_modules.synthetic_datamodule.SyntheticDataModule
+objects:
+  _target_: rnnpose.objects.builtin_objects
+  _partial_: true
+  num_points: 2048                 # a subset: +data.objects.names=[mug,can]
+train_size: 10000                  # samples per training epoch (a fresh random stream)
+val_size: 64                       # fixed validation set (deterministic in seed and index)
+test_size: 256                     # fixed test set
+batch_size: 8
+num_workers: 4
+seed: 0
+patch_size: 320                    # observed patch around T_init (paper: 320)
+patch_padding: 0.5
+distance: [0.5, 1.5]
+rotation: uniform
+background_dir: null               # optional folder of images mixed into the backgrounds
+occlusion:
+  _target_: rnnpose.data_modules.synthetic.Occlusion
+  prob: 0.5
+  object_prob: 0.5
+  max_coverage: 0.6
+  min_visible: 0.3
+augmentation:
+  _target_: rnnpose.data_modules.augment.PhotometricAugmentation

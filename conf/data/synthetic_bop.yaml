@@ -1,0 +1,19 @@
+# Synthetic samples of the objects of a BOP models folder (mm, models_info.json):
+#   python -m rnnpose.train data=synthetic_bop data.models_dir=/data/lmo/models \
+#       data.eval_models_dir=/data/lmo/models_eval
+defaults:
+  - synthetic
+  - _self_
+
+_inputs_: [models_dir, eval_models_dir, obj_ids]   # wiring-only keys, not DataModule arguments
+models_dir: ???
+eval_models_dir: null              # e.g. models_eval/: evaluation points from these meshes
+obj_ids: null                      # all objects of models_info.json, or a list of ids
+
+objects:
+  _target_: rnnpose.objects.load_bop_models
+  _partial_: true
+  models_dir: ${..models_dir}
+  eval_models_dir: ${..eval_models_dir}
+  obj_ids: ${..obj_ids}
+  num_points: 2048

@@ -1,0 +1,24 @@
+# python -m rnnpose.evaluate refiner=learned ckpt_path=PATH     a trained network
+# python -m rnnpose.evaluate refiner=identity                   the initial poses
+# python -m rnnpose.evaluate refiner=oracle                     ground-truth field + the LM solver
+# python -m rnnpose.evaluate refiner=classical                  OpenCV DIS flow + the LM solver
+# Prints the per-object table and writes metrics.json in the run directory.
+defaults:
+  - data: synthetic
+  - model: rnnpose        # loop, crops and solver of oracle / classical (learned: from the checkpoint)
+  - refiner: learned
+  - paths: default
+  - hydra: default
+  - perturb@data.train_noise: deepim_train
+  - perturb@data.eval_noise: paper_robust
+  - _self_
+
+renderer:
+  _target_: rnnpose.render.pyrender_backend.PyrenderRenderer
+
+task_name: evaluate
+seed: 0
+ckpt_path: null
+split: test                        # test or val split of the DataModule
+device: auto
+optimized_metric: add_s_0.1d

@@ -1,0 +1,1 @@
+# No logger (images still go to <run dir>/images).

@@ -1,0 +1,2 @@
+# The initial pose, unchanged: the floor every refiner must beat.
+name: identity

@@ -1,0 +1,44 @@
+# python -m rnnpose.train: the paper's training (DESIGN.md §5) on synthetic renders of the
+# built-in objects. Experiments compose on top (`experiment` is not in this list):
+#   python -m rnnpose.train +experiment=quickstart
+#   python -m rnnpose.train +experiment=[quickstart,ablation_no_rect]
+#   python -m rnnpose.train -m ablation=full,no_rect,2d_context,no_sim_score,no_lma
+defaults:
+  - data: synthetic
+  - model: rnnpose
+  - loss: rnnpose
+  - ablation: full        # after model and loss: ablations edit both
+  - trainer: default
+  - logger: wandb
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - perturb@data.train_noise: deepim_train
+  - perturb@data.eval_noise: paper_robust
+  - _self_
+
+# The LightningModule: the network, the loss and the renderer are passed in by rnnpose.train.
+module:
+  _target_: rnnpose.lightning_modules.rnnpose_module.RNNPoseModule
+  optimizer:
+    _target_: torch.optim.Adam
+    _partial_: true
+    lr: 1.0e-4
+  scheduler:                       # cosine annealing over all training steps (T_max filled in)
+    _target_: torch.optim.lr_scheduler.CosineAnnealingLR
+    _partial_: true
+    eta_min: 0.0
+  num_images: 4                    # validation overlays logged per epoch (0: none)
+
+renderer:                          # one per process; its EGL context is created on first use
+  _target_: rnnpose.render.pyrender_backend.PyrenderRenderer
+
+task_name: train
+tags: []
+seed: 0
+ckpt_path: null                    # resume from this checkpoint (or "last": <run dir>/checkpoints/last.ckpt)
+auto_resume: true                  # a run directory with checkpoints/last.ckpt resumes from it (SLURM requeue)
+evaluate: true                     # evaluate on the test split at the end: table + metrics.json
+eval_split: test
+optimized_metric: add_s_0.1d       # mean metric returned to Hydra sweepers (e.g. hydra/sweeper=optuna)
+device: auto                       # device of the final evaluation

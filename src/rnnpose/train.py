@@ -1,0 +1,123 @@
+"""python -m rnnpose.train: train RNNPose, then evaluate it on the test split.
+
+    python -m rnnpose.train                                   the paper's settings (conf/train.yaml)
+    python -m rnnpose.train +experiment=quickstart            a small model on 2 CPU cores, ~13 minutes
+    python -m rnnpose.train -m ablation=full,no_rect,...      the ablation table as a multirun
+    python -m rnnpose.train ckpt_path=PATH                    resume a run
+
+Wiring only: the configs name every object (`_target_`), `train` builds and connects them.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Idle OpenMP threads sleep instead of spinning: on a machine whose cores are shared, spinning
+# threads wait on descheduled ones and a training step gets 10x slower (2 cores, measured).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import logging  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+import lightning as L  # noqa: E402
+from hydra.core.hydra_config import HydraConfig  # noqa: E402
+from hydra.utils import instantiate  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
+from rnnpose.checkpoint import load_checkpoint, network_state_dict  # noqa: E402
+from rnnpose.evaluation import NetworkRefiner, evaluate, metrics_record, table, write_metrics  # noqa: E402
+from rnnpose.hydra_utils import (  # noqa: E402
+    ddp_relaunch_under_multirun,
+    instantiate_datamodule,
+    instantiate_dict,
+    plain,
+    release_process_group,
+    resume_path,
+    select_device,
+)
+
+log = logging.getLogger(__name__)
+
+
+def choice(group: str, default: str = "") -> str:
+    """The option chosen for a config group in this run (e.g. `data` -> `synthetic`)."""
+    if not HydraConfig.initialized():
+        return default
+    return str(HydraConfig.get().runtime.choices.get(group, default))
+
+
+def train(cfg: DictConfig) -> dict | None:
+    """Fit the module of `cfg`, then (rank 0) evaluate on `cfg.eval_split` and write metrics.json.
+
+    Returns the metrics.json record, or None on other ranks or with `evaluate=false`.
+    """
+    L.seed_everything(cfg.seed, workers=True)
+    output_dir = Path(cfg.paths.output_dir)
+    datamodule = instantiate_datamodule(cfg.data)
+    net = instantiate(cfg.model)
+    renderer = instantiate(cfg.renderer)
+    module = instantiate(cfg.module, _partial_=True)(net=net, loss=instantiate(cfg.loss), renderer=renderer,
+                                                     config=plain(cfg))
+    callbacks = instantiate_dict(cfg.get("callbacks"))
+    loggers = instantiate_dict(cfg.get("logger"))
+    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+
+    ckpt_path = resume_path(cfg.get("ckpt_path"), output_dir, cfg.get("auto_resume", False))
+    if ckpt_path is not None:
+        load_checkpoint(ckpt_path)  # a missing or corrupt file fails here, naming it
+    try:
+        with ddp_relaunch_under_multirun():
+            trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
+        record = None
+        if cfg.evaluate and trainer.is_global_zero:
+            record = final_evaluation(trainer, module, datamodule, cfg, output_dir)
+    finally:
+        _finish_loggers(loggers)
+        release_process_group()
+    return record
+
+
+def final_evaluation(trainer: L.Trainer, module, datamodule, cfg: DictConfig, output_dir: Path) -> dict:
+    """The test-set evaluation at the end of training, with the best held-out checkpoint if any."""
+    best = next((cb.best_path for cb in trainer.callbacks if getattr(cb, "best_path", None)), None)
+    if best is not None and Path(best).is_file():
+        log.info("final evaluation with the best held-out checkpoint %s", best)
+        module.net.load_state_dict(network_state_dict(load_checkpoint(best)))
+    device = select_device(cfg.device)
+    module.net.to(device)
+    datamodule.setup("test")
+    loader = getattr(datamodule, f"{cfg.eval_split}_dataloader")()
+    result = evaluate(NetworkRefiner(module.net, module.renderer, datamodule.objects), loader, datamodule.objects,
+                      device=device)
+    record = metrics_record(result, refiner="learned", data=choice("data", "synthetic"))
+    path = write_metrics(output_dir / "metrics.json", record)
+    for logger in trainer.loggers:  # test/<metric>: what a wandb sweep optimises
+        logger.log_metrics({f"test/{k}": v for k, v in record["mean"].items() if v is not None},
+                           step=trainer.global_step)
+        logger.save()
+    log.info("evaluation of the trained network on the %s split:\n%s\nwritten to %s", cfg.eval_split,
+             table(result), path)
+    return record
+
+
+def _finish_loggers(loggers: list) -> None:
+    # A multirun trains several times in one process: each job needs its own wandb run.
+    for logger in loggers:
+        if type(logger).__name__ == "WandbLogger":
+            import wandb
+
+            wandb.finish()
+
+
+@hydra.main(version_base="1.3", config_path="pkg://rnnpose.conf", config_name="train")
+def main(cfg: DictConfig) -> float | None:
+    record = train(cfg)
+    if record is None:
+        return None
+    return record["mean"].get(cfg.optimized_metric)
+
+
+if __name__ == "__main__":
+    main()

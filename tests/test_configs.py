@@ -1,0 +1,252 @@
+"""Every option of every config group composes and instantiates; typos fail with Hydra's errors."""
+
+from __future__ import annotations
+
+import functools
+
+import lightning as L
+import pytest
+import torch
+import trimesh
+import yaml
+from hydra.errors import ConfigCompositionException, MissingConfigException
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
+
+from hydra_helpers import REPO, TINY, composed, group_options
+from rnnpose.geometry.perturb import PoseNoise
+from rnnpose.hydra_utils import instantiate_datamodule, instantiate_dict, plain
+from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
+from rnnpose.losses import RNNPoseLoss
+from rnnpose.models.encoder import ContextEncoder2D
+from rnnpose.models.rnnpose import ContextMode, FlowSource, RNNPose
+
+ABLATIONS = ["full", "no_rect", "2d_context", "no_3d_context", "no_sim_score", "no_lma", "no_corr_loss"]
+QUICK = ["+experiment=quickstart", *TINY]
+
+
+def _network_and_module(cfg):
+    net = instantiate(cfg.model)
+    loss = instantiate(cfg.loss)
+    module = instantiate(cfg.module, _partial_=True)(net=net, loss=loss, config=plain(cfg))
+    return net, loss, module
+
+
+@pytest.fixture(scope="module")
+def mesh_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("meshes")
+    trimesh.creation.box((0.1, 0.06, 0.04)).export(folder / "block.ply")
+    trimesh.creation.cylinder(radius=0.03, height=0.1, sections=16).export(folder / "tin.ply")
+    return folder
+
+
+def test_group_folders_hold_the_documented_options():
+    assert set(ABLATIONS) == set(group_options("ablation"))
+    experiments = {"quickstart"} | {f"ablation_{a}" for a in ABLATIONS if a != "full"}
+    assert experiments == set(group_options("experiment"))
+    assert {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"} <= set(group_options("data"))
+    assert {"default", "cpu", "gpu", "ddp", "ddp_cpu"} <= set(group_options("trainer"))
+    assert {"wandb", "csv"} <= set(group_options("logger"))
+    assert set(group_options("refiner")) == {"learned", "identity", "oracle", "classical"}
+
+
+def test_defaults_are_the_paper_settings(tmp_path):
+    with composed("train", [], tmp_path) as cfg:
+        choices = OmegaConf.to_container(cfg)  # resolves nothing, checks the tree
+        assert "experiment" not in choices
+        assert cfg.model.hidden_dim == 128 and cfg.model.num_cycles == 3 and cfg.model.num_iterations == 4
+        assert cfg.model.crop_size == 240 and cfg.data.patch_size == 320
+        assert (cfg.loss.w_ma, cfg.loss.w_corr, cfg.loss.w_desc) == (1.0, 0.5, 1.0)
+        assert cfg.module.optimizer.lr == 1e-4 and cfg.trainer.gradient_clip_val == 10.0
+        assert cfg.module.scheduler._target_.endswith("CosineAnnealingLR")
+        assert cfg.data.objects._target_ == "rnnpose.objects.builtin_objects"
+        assert cfg.logger.wandb._target_.endswith("WandbLogger")
+        train_noise, eval_noise = instantiate(cfg.data.train_noise), instantiate(cfg.data.eval_noise)
+    assert (train_noise.rot_sigma_deg, tuple(train_noise.trans_sigma_m), train_noise.max_angle_deg) == (
+        15.0, (0.01, 0.01, 0.05), 45.0)
+    assert (eval_noise.rot_sigma_deg, tuple(eval_noise.trans_sigma_m), eval_noise.max_angle_deg) == (
+        10.0, (0.03, 0.03, 0.15), None)
+
+
+@pytest.mark.parametrize("ablation", ABLATIONS)
+@pytest.mark.parametrize("model", ["rnnpose", "rnnpose_small"])
+def test_ablation_instantiates_for_both_model_sizes(ablation, model, tmp_path):
+    with composed("train", [f"model={model}", f"ablation={ablation}"], tmp_path) as cfg:
+        net, loss, module = _network_and_module(cfg)
+    assert isinstance(net, RNNPose) and isinstance(loss, RNNPoseLoss) and isinstance(module, RNNPoseModule)
+    assert net.rectify == (ablation != "no_rect")
+    expected_mode = {"2d_context": ContextMode.TWO_D, "no_3d_context": ContextMode.NONE}.get(ablation, ContextMode.THREE_D)
+    assert net.context_mode is expected_mode
+    if ablation == "2d_context":
+        assert isinstance(net.context_encoder, ContextEncoder2D)
+        assert net.context_encoder.hidden_dim == net.hidden_dim and net.context_encoder.context_dim == net.context_dim
+    if ablation == "no_3d_context":
+        assert net.context_encoder is None and net.context_dim == 0 and net.update_block.context_dim == 0
+    assert net.similarity.disabled == (ablation == "no_sim_score")
+    assert (net.descriptor_3d is None) == (ablation == "no_sim_score")
+    assert loss.w_desc == (0.0 if ablation == "no_sim_score" else 1.0)
+    assert loss.w_ma == (0.0 if ablation == "no_lma" else 1.0)
+    assert loss.w_corr == (0.0 if ablation == "no_corr_loss" else 0.5)
+
+
+@pytest.mark.parametrize("experiment", group_options("experiment"))
+def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_path):
+    selection = "quickstart" if experiment == "quickstart" else f"[quickstart,{experiment}]"
+    with composed("train", [f"+experiment={selection}", *TINY], tmp_path) as cfg:
+        net, _, module = _network_and_module(cfg)
+        trainer = instantiate(cfg.trainer, callbacks=instantiate_dict(cfg.callbacks), logger=False)
+    assert cfg.model.hidden_dim == 64  # the small network
+    assert isinstance(trainer, L.Trainer) and trainer.max_steps == 2
+    if experiment.startswith("ablation_"):
+        with composed("train", [f"ablation={experiment.removeprefix('ablation_')}"], tmp_path) as direct:
+            assert direct.model.rectify == cfg.model.rectify and direct.loss == cfg.loss
+
+
+SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"}
+
+
+@pytest.mark.parametrize("data", group_options("data"))
+def test_data_option_instantiates(data, tmp_path, mesh_dir, lmo_sample):
+    if data in SYNTHETIC:
+        overrides = [*QUICK, f"data={data}"]
+        overrides += {"synthetic_bop": [f"data.models_dir={lmo_sample / 'models'}",
+                                        f"data.eval_models_dir={lmo_sample / 'models_eval'}", "data.obj_ids=[1,5]"],
+                      "synthetic_meshes": [f"data.mesh_dir={mesh_dir}", "data.symmetric=[tin]"]}.get(data, [])
+    else:  # a real dataset (its own keys): only the batch settings are made tiny
+        overrides = ["+experiment=quickstart", *(o for o in TINY if not o.startswith("data.")), f"data={data}",
+                     "data.batch_size=2", "data.num_workers=0"]
+    with composed("train", overrides, tmp_path) as cfg:
+        if "root" in cfg.data:
+            cfg.data.root = str(lmo_sample)
+        datamodule = instantiate_datamodule(cfg.data)
+    loader = datamodule.val_dataloader() if data in SYNTHETIC else datamodule.test_dataloader()
+    batch = next(iter(loader))
+    assert {"image", "K", "T_init", "T_gt", "obj_index"} <= set(batch)
+    names = {"synthetic_bop": ["obj_000001", "obj_000005"], "synthetic_meshes": ["block", "tin"]}.get(data)
+    if names:
+        assert datamodule.objects.names == names
+
+
+@pytest.mark.parametrize("trainer", group_options("trainer"))
+def test_trainer_option_composes(trainer, tmp_path):
+    with composed("train", [*QUICK, f"trainer={trainer}"], tmp_path) as cfg:
+        assert cfg.trainer.gradient_clip_val == 10.0
+        if trainer in ("ddp", "gpu") and not torch.cuda.is_available():
+            return  # composes; a GPU trainer cannot be built here
+        built = instantiate(cfg.trainer, logger=False)
+    assert isinstance(built, L.Trainer)
+    if trainer == "ddp_cpu":
+        assert built.num_devices == 2 and built.strategy.process_group_backend == "gloo"
+
+
+@pytest.mark.parametrize("logger", group_options("logger"))
+@pytest.mark.parametrize("callbacks", group_options("callbacks"))
+def test_logger_and_callbacks_options_instantiate(logger, callbacks, tmp_path):
+    with composed("train", [f"logger={logger}", f"callbacks={callbacks}"], tmp_path) as cfg:
+        loggers, built = instantiate_dict(cfg.logger), instantiate_dict(cfg.callbacks)
+    assert len(loggers) == (0 if logger == "none" else 1)
+    assert len(built) == (0 if callbacks == "none" else 3)
+
+
+@pytest.mark.parametrize("perturb", group_options("perturb"))
+def test_perturb_option_instantiates(perturb, tmp_path):
+    with composed("train", [f"perturb@data.eval_noise={perturb}"], tmp_path) as cfg:
+        assert isinstance(instantiate(cfg.data.eval_noise), PoseNoise)
+
+
+@pytest.mark.parametrize("refiner", group_options("refiner"))
+def test_evaluate_refiner_option_composes(refiner, tmp_path):
+    with composed("evaluate", [f"refiner={refiner}"], tmp_path) as cfg:
+        assert cfg.refiner.name == refiner
+        if refiner in ("oracle", "classical"):
+            net = instantiate(cfg.model)
+            assert net.flow_source is FlowSource(refiner)
+            assert sum(p.numel() for p in net.parameters()) <= 1  # no learned parts (a disabled sigma)
+
+
+def test_module_hparams_are_plain_containers(tmp_path):
+    with composed("train", QUICK, tmp_path) as cfg:
+        _, _, module = _network_and_module(cfg)
+    config = module.hparams["config"]
+    assert type(config) is dict and config["model"]["_target_"] == "rnnpose.models.rnnpose.RNNPose"
+
+    def plain_only(value) -> bool:
+        if isinstance(value, dict):
+            return all(isinstance(k, str) and plain_only(v) for k, v in value.items())
+        if isinstance(value, list):
+            return all(plain_only(v) for v in value)
+        return value is None or isinstance(value, (str, int, float, bool))
+
+    assert plain_only(dict(module.hparams))
+
+
+def test_module_rejects_omegaconf_config(tmp_path):
+    with composed("train", QUICK, tmp_path) as cfg:
+        factory = instantiate(cfg.module, _partial_=True)
+        with pytest.raises(TypeError, match="plain dict"):
+            factory(net=instantiate(cfg.model), loss=instantiate(cfg.loss), config=cfg)
+
+
+def test_hydra_plugins_compose(tmp_path):
+    with composed("train", ["hydra/launcher=slurm", "hydra/sweeper=optuna", "trainer=ddp", "trainer.devices=4",
+                            "trainer.num_nodes=2"], tmp_path):
+        from hydra.core.hydra_config import HydraConfig
+
+        hydra_cfg = HydraConfig.get()
+        assert hydra_cfg.launcher._target_.endswith("SlurmLauncher")
+        assert hydra_cfg.launcher.tasks_per_node == 4 and hydra_cfg.launcher.nodes == 2
+        assert hydra_cfg.launcher.max_num_timeout > 0
+        assert hydra_cfg.sweeper._target_.endswith("OptunaSweeper")
+
+
+@pytest.mark.parametrize("override, error, name", [
+    ("ablation=no_such_ablation", MissingConfigException, "no_such_ablation"),
+    ("+experiment=no_such_experiment", MissingConfigException, "no_such_experiment"),
+    ("model.no_such_key=1", ConfigCompositionException, "no_such_key"),
+    ("trainer.max_stepz=3", ConfigCompositionException, "max_stepz"),
+])
+def test_typos_fail_with_hydras_error(override, error, name, tmp_path):
+    with pytest.raises(error, match=name):
+        with composed("train", [override], tmp_path):
+            pass
+
+
+def test_datamodule_wiring_keys_are_not_passed(tmp_path, lmo_sample):
+    with composed("train", [*QUICK, "data=synthetic_bop", f"data.models_dir={lmo_sample / 'models'}",
+                            "data.obj_ids=[1]"], tmp_path) as cfg:
+        assert cfg.data.objects.models_dir == str(lmo_sample / "models")
+        datamodule = instantiate_datamodule(cfg.data)
+    assert datamodule.objects.names == ["obj_000001"]
+    with composed("train", ["data=synthetic_bop"], tmp_path) as cfg:
+        with pytest.raises((MissingMandatoryValue, InterpolationToMissingValueError), match="data.models_dir"):
+            instantiate_datamodule(cfg.data)
+
+
+def test_optimizer_and_scheduler_are_partial(tmp_path):
+    with composed("train", QUICK, tmp_path) as cfg:
+        module_partial = instantiate(cfg.module, _partial_=True)
+    assert isinstance(module_partial.keywords["optimizer"], functools.partial)
+    assert isinstance(module_partial.keywords["scheduler"], functools.partial)
+
+
+@pytest.mark.parametrize("sweep", ["ablation", "lr_loss"])
+def test_wandb_sweep_parameters_are_hydra_overrides(sweep, tmp_path):
+    spec = yaml.safe_load((REPO / "sweeps" / f"{sweep}.yaml").read_text())
+    assert spec["metric"]["name"] == "test/add_s_0.1d" and "${args_no_hyphens}" in spec["command"]
+    fixed = [arg for arg in spec["command"] if arg.startswith("+experiment=")]
+    for name, space in spec["parameters"].items():
+        value = space["values"][-1] if "values" in space else space["min"]
+        with composed("train", [*fixed, f"{name}={value}"], tmp_path) as cfg:
+            assert OmegaConf.select(cfg, name) == value or name == "ablation"
+
+
+def test_hparams_search_composes(tmp_path):
+    with composed("train", ["+hparams_search=lr_loss", "+experiment=quickstart"], tmp_path) as cfg:
+        from hydra.core.hydra_config import HydraConfig
+
+        params = HydraConfig.get().sweeper.params
+        assert cfg.optimized_metric == "add_s_0.1d" and HydraConfig.get().sweeper.direction == "maximize"
+    for key in params:
+        with composed("train", [], tmp_path) as cfg:
+            assert OmegaConf.select(cfg, key) is not None
