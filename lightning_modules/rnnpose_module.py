@@ -24,7 +24,7 @@ from rnnpose.losses import RNNPoseLoss
 from rnnpose.metrics import PoseErrorMetric
 from rnnpose.models.outputs import RefinerOutput
 from rnnpose.models.rnnpose import RNNPose
-from rnnpose.objects.registry import ObjectRegistry
+from rnnpose.objects.registry import ObjectRegistry, stack_symmetries
 from rnnpose.render.base import Renderer
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
@@ -98,8 +98,9 @@ class RNNPoseModule(L.LightningModule):
         points = self.objects.points[index].to(self.device)  # B x N x 3
         diameter = self.objects.diameters[index].to(self.device)
         symmetric = self.objects.symmetric[index].to(self.device)
+        symmetries = tuple(x.to(self.device) for x in stack_symmetries([self.objects[i] for i in index.tolist()]))
         total, terms = self.loss(output, Pose.from_4x4(batch["T_gt"]), points, diameter, symmetric, batch["K"],
-                                 batch.get("depth_gt"), batch.get("mask_gt"))
+                                 batch.get("depth_gt"), batch.get("mask_gt"), symmetries=symmetries)
         return output, total, terms
 
     def _log_terms(self, split: str, total: Tensor, terms: dict[str, Tensor], output: RefinerOutput) -> None:
@@ -120,7 +121,8 @@ class RNNPoseModule(L.LightningModule):
     def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> None:
         output, total, terms = self._step(batch)
         self._log_terms("val", total, terms, output)
-        self.val_metric.update(batch["obj_index"], output.T_final.matrix().detach(), batch["T_gt"], K=batch["K"])
+        self.val_metric.update(batch["obj_index"], output.T_final.matrix().detach(), batch["T_gt"], K=batch["K"],
+                               valid=batch.get("has_init"))
         if batch_idx == 0 and self.num_images > 0 and self.trainer.is_global_zero and not self.trainer.sanity_checking:
             log_image(self.trainer, "val/overlays", overlay_sheet(batch, output, self.objects, self.num_images))
 
