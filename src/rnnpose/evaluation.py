@@ -133,6 +133,8 @@ def evaluate(
                 break
             batch = _to_device(batch, device)
             T_pred, valid = refiner(batch)
+            if "has_init" in batch:  # an instance the initial estimator missed counts as wrong
+                valid = valid & batch["has_init"].bool()
             metric.update(batch["obj_index"], T_pred, batch["T_gt"], K=batch["K"], valid=valid)
         return metric.compute()
     finally:
