@@ -76,7 +76,8 @@ def test_ablation_instantiates_for_both_model_sizes(ablation, model, tmp_path):
         net, loss, module = _network_and_module(cfg)
     assert isinstance(net, RNNPose) and isinstance(loss, RNNPoseLoss) and isinstance(module, RNNPoseModule)
     assert net.rectify == (ablation != "no_rect")
-    expected_mode = {"2d_context": ContextMode.TWO_D, "no_3d_context": ContextMode.NONE}.get(ablation, ContextMode.THREE_D)
+    modes = {"2d_context": ContextMode.TWO_D, "no_3d_context": ContextMode.NONE}
+    expected_mode = modes.get(ablation, ContextMode.THREE_D)
     assert net.context_mode is expected_mode
     if ablation == "2d_context":
         assert isinstance(net.context_encoder, ContextEncoder2D)
@@ -107,12 +108,16 @@ SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_me
 
 
 @pytest.mark.parametrize("data", group_options("data"))
-def test_data_option_instantiates(data, tmp_path, mesh_dir, lmo_sample):
+def test_data_option_instantiates(data, tmp_path, mesh_dir, request):
+    needs_sample = data not in {"synthetic", "synthetic_quickstart", "synthetic_meshes"}
+    lmo_sample = request.getfixturevalue("lmo_sample") if needs_sample else None  # skips where absent
     if data in SYNTHETIC:
         overrides = [*QUICK, f"data={data}"]
-        overrides += {"synthetic_bop": [f"data.models_dir={lmo_sample / 'models'}",
-                                        f"data.eval_models_dir={lmo_sample / 'models_eval'}", "data.obj_ids=[1,5]"],
-                      "synthetic_meshes": [f"data.mesh_dir={mesh_dir}", "data.symmetric=[tin]"]}.get(data, [])
+        if data == "synthetic_bop":
+            overrides += [f"data.models_dir={lmo_sample / 'models'}",
+                          f"data.eval_models_dir={lmo_sample / 'models_eval'}", "data.obj_ids=[1,5]"]
+        if data == "synthetic_meshes":
+            overrides += [f"data.mesh_dir={mesh_dir}", "data.symmetric=[tin]"]
     else:  # a real dataset (its own keys): only the batch settings are made tiny
         overrides = ["+experiment=quickstart", *(o for o in TINY if not o.startswith("data.")), f"data={data}",
                      "data.batch_size=2", "data.num_workers=0"]
