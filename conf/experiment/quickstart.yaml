@@ -19,7 +19,7 @@ module:
   num_images: 4
 
 trainer:
-  max_epochs: -1
+  max_epochs: 20                   # 400 samples / batch 4 = 100 steps per epoch, like max_steps
   max_steps: 2000
   max_time: "00:00:12:00"
   log_every_n_steps: 10
