@@ -297,6 +297,7 @@ def test_from_registry_and_table(objects):
         eval_points = objects["eval_points"]
         diameters = torch.tensor(objects["diameters"])
         symmetric = torch.tensor(objects["symmetric"])
+        symmetries = [None, None]
 
     metric = PoseErrorMetric.from_registry(Registry())
     obj, T_pred, T_gt, K, valid = batch(10, seed=3)
@@ -306,6 +307,29 @@ def test_from_registry_and_table(objects):
     assert lines[0].split("|")[0].strip() == "object" and "add_s_0.1d" in lines[0] and "count" in lines[0]
     assert [l.split("|")[0].strip() for l in lines if "|" in l][1:] == ["box", "eggbox", "mean"]
     assert format_table({"per_object": {}, "mean": {}}) == "(no samples)"
+
+
+def test_rotation_and_translation_errors_are_to_the_nearest_symmetric_twin(objects):
+    half_turn = torch.from_numpy(rotation_about_axis(math.pi, [0, 0, 1]))
+    sym = dict(objects, symmetries=[None, torch.stack([torch.eye(4, dtype=torch.float64), half_turn])])
+    T_gt = random_poses(4)
+    small = random_poses(4, scale_deg=2.0, scale_t=0.0, depth=0.0)  # <= 2 deg about the model origin
+    T_pred = T_gt @ half_turn @ small  # the twin of T_gt, slightly off
+    obj = torch.tensor([1, 1, 0, 0])
+    aware, blind = PoseErrorMetric(**sym), PoseErrorMetric(**objects)
+    aware.update(obj, T_pred, T_gt)
+    blind.update(obj, T_pred, T_gt)
+    egg_aware, egg_blind = aware.compute()["per_object"]["eggbox"], blind.compute()["per_object"]["eggbox"]
+    twin_err = rotation_error_deg(T_pred[:2], T_gt[:2] @ half_turn)
+    assert egg_aware["rot_err_deg_median"] == pytest.approx(median(twin_err)) and egg_aware["rot_err_deg_median"] < 2.0
+    assert egg_blind["rot_err_deg_median"] > 170.0
+    assert egg_aware["acc_5deg_5cm"] == 100.0 and egg_blind["acc_5deg_5cm"] == 0.0
+    # an object without symmetries keeps the plain errors, whatever its neighbours have
+    assert aware.compute()["per_object"]["box"] == pytest.approx(blind.compute()["per_object"]["box"], nan_ok=True)
+    with pytest.raises(ValueError, match="symmetries"):
+        PoseErrorMetric(**dict(objects, symmetries=[None]))
+    with pytest.raises(ValueError, match="eggbox.*4 x 4"):
+        PoseErrorMetric(**dict(objects, symmetries=[None, torch.eye(3)]))
 
 
 def test_update_checks_shapes(objects):

@@ -4,6 +4,8 @@ ADD(-S) and ADD-S over 0-10 cm (PoseCNN), rotation / translation errors, 5 deg 5
 Poses are plain `B x 4 x 4` tensors (model to camera, metres). A missing estimate is an error
 of `inf`: it is wrong under every threshold and counts in every denominator.
 Naming: `add_s` is ADD(-S) (ADD-S for symmetric objects, ADD otherwise); `adds` is ADD-S always.
+For objects with known symmetries the rotation and translation errors are measured to the
+symmetric twin of the ground truth nearest the estimate (every twin is a correct pose).
 """
 
 from __future__ import annotations
@@ -16,9 +18,13 @@ from scipy.spatial import cKDTree
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
+from rnnpose.geometry import Pose
+from rnnpose.geometry.symmetry import closest_symmetric_pose
+
 THRESHOLDS = (0.02, 0.05, 0.1)  # fractions of the diameter (paper Tab. 1)
 AUC_MAX_THRESHOLD = 0.1  # metres (PoseCNN)
 _CDIST_ELEMENTS = 1 << 22  # distances per cdist chunk
+_TWIN_POINTS = 128  # evaluation points that choose the nearest symmetric twin
 
 
 def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
@@ -165,6 +171,8 @@ class PoseErrorMetric(Metric):
         eval_points: per object `M_i x 3` points (metres) for ADD / ADD-S / projection.
         diameters: `num_obj` diameters (metres).
         symmetric: `num_obj` bool, ADD-S in ADD(-S) for these objects.
+        symmetries: per object `S_i x 4 x 4` model-frame symmetry transformations (identity
+            included) or None; rotation and translation errors go to the nearest twin.
         thresholds: diameter fractions for the ADD(-S) accuracies.
         auc_max_threshold: upper end of the AUC thresholds (metres).
 
@@ -184,6 +192,7 @@ class PoseErrorMetric(Metric):
         eval_points: Sequence[torch.Tensor],
         diameters: Sequence[float] | torch.Tensor,
         symmetric: Sequence[bool] | torch.Tensor,
+        symmetries: Sequence[torch.Tensor | None] | None = None,
         thresholds: Sequence[float] = THRESHOLDS,
         auc_max_threshold: float = AUC_MAX_THRESHOLD,
         **kwargs,
@@ -198,13 +207,31 @@ class PoseErrorMetric(Metric):
         self._symmetric = torch.as_tensor(symmetric, dtype=torch.bool).cpu()
         if not (len(self.names) == len(self._points) == len(self._diameters) == len(self._symmetric)):
             raise ValueError("names, eval_points, diameters and symmetric need one entry per object")
+        self._symmetries = self._check_symmetries(symmetries)
         for state in self._STATES:
             self.add_state(state, default=[], dist_reduce_fx="cat")
 
+    def _check_symmetries(self, symmetries) -> list[torch.Tensor | None]:
+        if symmetries is None:
+            return [None] * len(self.names)
+        if len(symmetries) != len(self.names):
+            raise ValueError(f"symmetries needs one entry per object ({len(self.names)}), got {len(symmetries)}")
+        checked = []
+        for name, sym in zip(self.names, symmetries, strict=True):
+            if sym is not None:
+                sym = torch.as_tensor(sym, dtype=torch.float64).cpu()
+                if sym.ndim != 3 or sym.shape[1:] != (4, 4):
+                    raise ValueError(f"{name}: symmetries must be S x 4 x 4, got {tuple(sym.shape)}")
+                sym = sym if len(sym) > 1 else None  # the identity alone changes nothing
+            checked.append(sym)
+        return checked
+
     @classmethod
     def from_registry(cls, registry, **kwargs) -> "PoseErrorMetric":
-        """From an `rnnpose.objects.ObjectRegistry` (names, eval points, diameters, symmetric)."""
-        return cls(registry.names, registry.eval_points, registry.diameters, registry.symmetric, **kwargs)
+        """From an `rnnpose.objects.ObjectRegistry` (names, eval points, diameters, symmetric,
+        symmetries)."""
+        return cls(registry.names, registry.eval_points, registry.diameters, registry.symmetric,
+                   symmetries=registry.symmetries, **kwargs)
 
     def update(
         self,
@@ -234,8 +261,19 @@ class PoseErrorMetric(Metric):
             errors["add_s"][sel] = adds if self._symmetric[obj] else add_error(T_pred[sel], T_gt[sel], pts)
             if K is not None:
                 errors["proj_err"][sel] = projection_error_px(T_pred[sel], T_gt[sel], pts, K.detach().cpu()[sel])
-        errors["rot_err"] = rotation_error_deg(T_pred, T_gt)
-        errors["trans_err"] = translation_error_cm(T_pred, T_gt)
+        T_twin = T_gt.clone()
+        for obj in obj_index.unique().tolist():
+            if self._symmetries[obj] is not None:
+                sel = obj_index == obj
+                n = int(sel.sum())
+                sym = self._symmetries[obj][None].expand(n, -1, -1, -1)
+                pts = self._points[obj]
+                pts = pts[:: max(1, len(pts) // _TWIN_POINTS)]  # spread over the model, whatever its order
+                twin = closest_symmetric_pose(Pose.from_4x4(T_gt[sel]), Pose.from_4x4(T_pred[sel]), sym,
+                                              torch.ones(sym.shape[:2], dtype=torch.bool), pts[None].expand(n, -1, -1))
+                T_twin[sel] = twin.matrix()
+        errors["rot_err"] = rotation_error_deg(T_pred, T_twin)
+        errors["trans_err"] = translation_error_cm(T_pred, T_twin)
         for name, err in errors.items():
             err[~valid] = float("inf")
             getattr(self, name).append(err.to(self.device))

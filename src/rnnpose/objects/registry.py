@@ -89,6 +89,11 @@ class ObjectRegistry(Sequence[ObjectModel]):
         """`num_obj` bool: closest-point (ADD-S) variant for these objects."""
         return self._symmetric
 
+    @property
+    def symmetries(self) -> list[torch.Tensor | None]:
+        """Per object `S x 4 x 4` symmetry transformations (identity included), or None."""
+        return [o.symmetries for o in self._objects]
+
 
 def stack_symmetries(objects: Sequence[ObjectModel]) -> tuple[torch.Tensor, torch.Tensor]:
     """The symmetries of B objects, padded: `B x S x 4 x 4` and a `B x S` validity mask.
