@@ -199,5 +199,5 @@ def test_correspondence_loss_gradcheck_and_masking():
     torch.autograd.gradcheck(lambda f: correspondence_loss(f, gt, valid), (flow,))
     loss = correspondence_loss(flow, gt, valid)
     assert float(loss[1]) == 0.0
-    expected = (flow - gt).abs().sum(1)[0][valid[0]].mean()
+    expected = (flow - gt).abs().sum(1)[0][valid[0]].sum() / (2 * 5 * 5)  # RAFT: mean over pixels and channels
     assert torch.allclose(loss[0], expected)

@@ -2,8 +2,8 @@
 
 Model alignment L_ma: L1 between model points under each iteration's pose and the true pose
 (closest points for symmetric objects). Correspondence L_corr: L1 between each estimated field
-and the field of Eq. 1 under the true pose. The weighted sum over iterations and cycles is
-:class:`RNNPoseLoss`.
+and the field of Eq. 1 under the true pose, masked and averaged over pixels as in RAFT. The
+weighted sum over iterations and cycles is :class:`RNNPoseLoss`.
 
 Descriptor loss (Eq. 8): circle loss (Sun et al., "Circle Loss", CVPR 2020) in the distance form
 used by D3Feat (Bai et al., CVPR 2020) and the RNNPose code, on distances between unit
@@ -221,11 +221,15 @@ def ground_truth_flow(depth_ref: Tensor, camera: Camera, T_ref: Pose, T_gt: Pose
 
 
 def correspondence_loss(flow: Tensor, flow_gt: Tensor, valid: Tensor) -> Tensor:
-    """L_corr for one iteration: mean L1 between `flow` and `flow_gt` (`B x 2 x S x S`, pixels) over
-    the `valid B x S x S` foreground; 0 for a sample without foreground."""
-    err = (flow - flow_gt).abs().sum(1)  # B x S x S
-    w = valid.to(err.dtype)
-    return (err * w).flatten(1).sum(-1) / w.flatten(1).sum(-1).clamp_min(1.0)
+    """L_corr for one iteration: RAFT's L1 between `flow` and `flow_gt` (`B x 2 x S x S`, pixels).
+
+    The error is masked by `valid` (`B x S x S`, the foreground with a ground-truth field) and
+    averaged over every pixel and both channels, as RAFT's loss (which the paper adopts) and the
+    paper's code do, so the loss weights keep the paper's balance: an object covering a smaller
+    part of the crop weighs less. 0 for a sample without foreground.
+    """
+    err = (flow - flow_gt).abs() * valid[:, None].to(flow.dtype)  # B x 2 x S x S
+    return err.flatten(1).mean(-1)
 
 
 # --- the training objective ---------------------------------------------------------------
