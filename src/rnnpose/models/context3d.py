@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from rnnpose.models.kpconv_unet import ObjectPointNet
+from rnnpose.models.kpconv_unet import ObjectPointNet, PointPyramid
 
 
 class Context3DEncoder(ObjectPointNet):
@@ -28,9 +28,10 @@ class Context3DEncoder(ObjectPointNet):
         super().__init__(out_dim=out_dim, **kwargs)
         self.scale = scale
 
-    def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None) -> Tensor:
+    def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None,
+                pyramid: PointPyramid | None = None) -> Tensor:
         """points B x N x 3 metres, features B x N x C_in | None (ones), diameter B | None -> B x N x out_dim."""
-        return self.scale * super().forward(points, features, diameter)
+        return self.scale * super().forward(points, features, diameter, pyramid)
 
 
 def split_context(

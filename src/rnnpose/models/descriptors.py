@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from rnnpose.models.kpconv_unet import ObjectPointNet
+from rnnpose.models.kpconv_unet import ObjectPointNet, PointPyramid
 
 
 class Descriptor3D(ObjectPointNet):
@@ -30,9 +30,10 @@ class Descriptor3D(ObjectPointNet):
     def __init__(self, *, out_dim: int = 32, **kwargs) -> None:
         super().__init__(out_dim=out_dim, **kwargs)
 
-    def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None) -> Tensor:
+    def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None,
+                pyramid: PointPyramid | None = None) -> Tensor:
         """points B x N x 3 metres, features B x N x C_in | None, diameter B | None -> B x N x out_dim."""
-        return F.normalize(super().forward(points, features, diameter), dim=-1)
+        return F.normalize(super().forward(points, features, diameter, pyramid), dim=-1)
 
 
 class Norm2dKind(str, Enum):

@@ -5,8 +5,9 @@ RNNPose (Xu et al., CVPR 2022, Sec. 3.1 and 3.2) runs two such networks on the C
 the 3D context encoder and the 3D descriptor branch. Levels are built by deterministic farthest
 point sampling (each level keeps 1/subsample_ratio of the points) so that B clouds of equal size
 stay batched, or, for clouds already in farthest-point order (`ObjectModel.points` are), by
-taking prefixes, which is the same subsample at no cost; the radius doubles per level because a surface sampled 4x more sparsely has twice
-the point spacing.
+taking prefixes, which is the same subsample at no cost; the radius doubles per level because a
+surface sampled 4x more sparsely has twice the point spacing. The levels and neighbourhoods depend
+on the points alone (`PointPyramid`; `pyramid_cache.PyramidCache` keeps them per object).
 """
 
 from __future__ import annotations
@@ -40,6 +41,13 @@ class PointPyramid:
     neighbors: tuple[Tensor, ...]
     pools: tuple[Tensor, ...]
     upsamples: tuple[Tensor, ...]
+
+    @staticmethod
+    def cat(pyramids: Sequence["PointPyramid"]) -> "PointPyramid":
+        """One batch from pyramids of clouds of equal size (indices are local to each cloud)."""
+        def stack(field: str) -> tuple[Tensor, ...]:
+            return tuple(torch.cat(level, dim=0) for level in zip(*(getattr(p, field) for p in pyramids), strict=True))
+        return PointPyramid(stack("points"), stack("neighbors"), stack("pools"), stack("upsamples"))
 
 
 class KPConvUNet(nn.Module):
@@ -120,6 +128,11 @@ class KPConvUNet(nn.Module):
             self.decoder.append(UnaryBlock(in_dim=coarse + widths[level], out_dim=decoder_widths[level], norm=norm))
             coarse = decoder_widths[level]
         self.head = nn.Linear(coarse, out_dim)
+
+    @property
+    def pyramid_settings(self) -> tuple:
+        """What `build_pyramid` depends on besides the points: equal settings, equal pyramids."""
+        return (self.num_levels, self.radii, self.subsample_ratio, self.subsampling, self.max_neighbors)
 
     def build_pyramid(self, points: Tensor) -> PointPyramid:
         """Levels and neighbourhoods for B x N x 3 points (deterministic; reusable across calls)."""
@@ -202,15 +215,21 @@ class ObjectPointNet(KPConvUNet):
     def __init__(self, *, out_dim: int, in_dim: int = 1, **kwargs) -> None:
         super().__init__(in_dim=in_dim, out_dim=out_dim, **kwargs)
 
-    def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None) -> Tensor:
+    def build_object_pyramid(self, points: Tensor, diameter: Tensor | None = None) -> PointPyramid:
+        """The pyramid `forward` builds for these points (B x N x 3 metres, diameters B)."""
+        return self.build_pyramid(normalize_object_points(points, diameter))
+
+    def forward(self, points: Tensor, features: Tensor | None = None, diameter: Tensor | None = None,
+                pyramid: PointPyramid | None = None) -> Tensor:
         """
         Args:
             points: B x N x 3 metres.
             features: B x N x C_in (e.g. colours); ones if None.
             diameter: B metres; computed from the points if None.
+            pyramid: `build_object_pyramid(points, diameter)`, e.g. from a `PyramidCache`; built if None.
         Returns:
             B x N x C_out.
         """
         if features is None:
             features = points.new_ones(*points.shape[:2], self.in_dim)
-        return super().forward(normalize_object_points(points, diameter), features)
+        return super().forward(normalize_object_points(points, diameter), features, pyramid)

@@ -40,6 +40,7 @@ from .correlation import CorrelationPyramid
 from .descriptors import Descriptor2D, Descriptor3D, SimilarityScore
 from .encoder import BasicEncoder, ContextEncoder2D
 from .outputs import CycleOutput, IterationOutput, RefinerOutput
+from .pyramid_cache import PyramidCache
 from .update import UpdateBlock, upsample_flow
 
 STRIDE = 8  # feature maps are at 1/8 of the crop resolution
@@ -148,22 +149,28 @@ class RNNPose(nn.Module):
         self.rectify = rectify
         self.lm_steps, self.lm_damping = lm_steps, Damping.parse(lm_damping)
         self.solver_stride = solver_stride
+        self.pyramids = PyramidCache()  # KPConv neighbourhoods of the objects seen (indices, no graph)
 
     # ------------------------------------------------------------------------------------
-    def encode_objects(self, points: Tensor, diameter: Tensor) -> ObjectFeatures:
+    def encode_objects(self, points: Tensor, diameter: Tensor, objects: Sequence | None = None) -> ObjectFeatures:
         """3D context and descriptors of model points `B x N x 3` (metres), diameters `B`.
 
         They depend on the object alone: compute them once per object and pass them to
-        `forward` for inference (nothing is cached on the module).
+        `forward` for inference (no features are cached on the module). With `objects` (the B
+        models the points come from) the KPConv neighbourhoods come from the module's
+        `PyramidCache`: geometry only, built the first time an object is seen.
         """
         learned = self.flow_source is FlowSource.LEARNED
-        context = None
-        if learned and self.context_mode is ContextMode.THREE_D:
-            context = self.context_encoder(points, diameter=diameter)  # B x N x C
-        descriptors = None
-        if not self.similarity.disabled and learned:
-            descriptors = self.descriptor_3d(points, diameter=diameter)  # B x N x D
-        return ObjectFeatures(context, descriptors)
+        nets = {"context": self.context_encoder if learned and self.context_mode is ContextMode.THREE_D else None,
+                "descriptors": self.descriptor_3d if learned and not self.similarity.disabled else None}
+        out = {}
+        for name, net in nets.items():
+            pyramid = None
+            if net is not None and objects is not None:
+                pyramid = self.pyramids.batch(net, [obj.points for obj in objects], [obj.diameter for obj in objects],
+                                              points.device, points.dtype)
+            out[name] = net(points, diameter=diameter, pyramid=pyramid) if net is not None else None  # B x N x C
+        return ObjectFeatures(out["context"], out["descriptors"])
 
     def forward(
         self,
@@ -198,7 +205,7 @@ class RNNPose(nn.Module):
         points = torch.stack([obj.points for obj in objects]).to(device=device, dtype=dtype)  # B x N x 3
         diameter = torch.tensor([obj.diameter for obj in objects], device=device, dtype=dtype)
         if object_features is None:
-            object_features = self.encode_objects(points, diameter)
+            object_features = self.encode_objects(points, diameter, objects)
         patch_camera = Camera.from_K(K, (P, P))
 
         cycles = []
