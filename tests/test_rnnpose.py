@@ -191,6 +191,21 @@ def test_model_alignment_loss_properties(objects):
     torch.autograd.gradcheck(lambda x: model_alignment_loss(Pose.exp(x) @ T_gt, T_gt, points[:, :32]), (xi,))
 
 
+def test_model_alignment_loss_of_a_mixed_batch_is_per_sample(objects):
+    names = ["mug", "can", "drill", "eggbox"]
+    points = torch.stack([objects[objects.index(n)].points[:64] for n in names]).double()
+    symmetric = torch.tensor([objects[objects.index(n)].symmetric for n in names])
+    assert symmetric.tolist() == [False, True, False, True]
+    T_gt = Pose.exp(0.3 * torch.randn(4, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(0)))
+    xi = (0.05 * torch.randn(4, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(1))).requires_grad_()
+    batched = model_alignment_loss(Pose.exp(xi) @ T_gt, T_gt, points, symmetric)
+    for i in range(4):
+        alone = model_alignment_loss(Pose.exp(xi[i:i + 1]) @ T_gt[i:i + 1], T_gt[i:i + 1], points[i:i + 1],
+                                     symmetric[i:i + 1])
+        assert torch.allclose(batched[i], alone[0], rtol=1e-12, atol=0)
+    torch.autograd.gradcheck(lambda x: model_alignment_loss(Pose.exp(x) @ T_gt, T_gt, points, symmetric), (xi,))
+
+
 def test_correspondence_loss_gradcheck_and_masking():
     flow = torch.randn(2, 2, 5, 5, dtype=torch.float64, requires_grad=True)
     gt = torch.randn(2, 2, 5, 5, dtype=torch.float64)

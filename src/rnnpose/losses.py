@@ -202,10 +202,12 @@ def model_alignment_loss(T_pred: Pose, T_gt: Pose, points: Tensor, symmetric: Te
     gt = T_gt.transform(points)
     loss = (pred - gt).abs().sum(-1).mean(-1)  # B
     if symmetric is not None and bool(symmetric.any()):
+        sym = symmetric.nonzero()[:, 0]  # the N x N search runs for the symmetric samples only
+        pred_s, gt_s = pred[sym], gt[sym]
         with torch.no_grad():
-            nearest = torch.cdist(gt, pred).argmin(-1)  # B x N: closest predicted point of each GT point
-        closest = torch.gather(pred, 1, nearest[..., None].expand_as(pred))
-        loss = torch.where(symmetric, (closest - gt).abs().sum(-1).mean(-1), loss)
+            nearest = torch.cdist(gt_s, pred_s).argmin(-1)  # S x N: closest predicted point of each GT point
+        closest = torch.gather(pred_s, 1, nearest[..., None].expand_as(pred_s))
+        loss = loss.index_put((sym,), (closest - gt_s).abs().sum(-1).mean(-1))
     return loss
 
 
