@@ -88,17 +88,20 @@ class RNNPoseModule(L.LightningModule):
             self.val_metric = PoseErrorMetric.from_registry(self.objects)
 
     # ------------------------------------------------------------------------------------
-    def forward(self, batch: Mapping[str, Tensor]) -> RefinerOutput:
-        objects = [self.objects[i] for i in batch["obj_index"].tolist()]
+    def forward(self, batch: Mapping[str, Tensor], objects: list | None = None) -> RefinerOutput:
+        """Refine a batch; `objects`: its object models, looked up from `obj_index` if None."""
+        if objects is None:
+            objects = [self.objects[i] for i in batch["obj_index"].tolist()]
         return self.net(batch["image"], batch["K"], batch["T_init"], objects, self.renderer)
 
     def _step(self, batch: Mapping[str, Tensor]) -> tuple[RefinerOutput, Tensor, dict[str, Tensor]]:
-        output = self(batch)
         index = batch["obj_index"].cpu()
+        objects = [self.objects[i] for i in index.tolist()]
+        output = self(batch, objects)
         points = self.objects.points[index].to(self.device)  # B x N x 3
         diameter = self.objects.diameters[index].to(self.device)
         symmetric = self.objects.symmetric[index].to(self.device)
-        symmetries = tuple(x.to(self.device) for x in stack_symmetries([self.objects[i] for i in index.tolist()]))
+        symmetries = tuple(x.to(self.device) for x in stack_symmetries(objects))
         total, terms = self.loss(output, Pose.from_4x4(batch["T_gt"]), points, diameter, symmetric, batch["K"],
                                  batch.get("depth_gt"), batch.get("mask_gt"), symmetries=symmetries)
         return output, total, terms

@@ -25,18 +25,9 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict  # noqa: E402
-from rnnpose.evaluation import (  # noqa: E402
-    IdentityRefiner,
-    NetworkRefiner,
-    Refiner,
-    evaluate,
-    metrics_record,
-    table,
-    write_metrics,
-)
-from rnnpose.hydra_utils import instantiate_datamodule, select_device  # noqa: E402
+from rnnpose.evaluation import IdentityRefiner, NetworkRefiner, Refiner, evaluate_split, table  # noqa: E402
+from rnnpose.hydra_utils import choice, instantiate_datamodule, select_device  # noqa: E402
 from rnnpose.objects.registry import ObjectRegistry  # noqa: E402
-from rnnpose.train import choice  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -69,11 +60,8 @@ def run(cfg: DictConfig) -> dict:
     device = select_device(cfg.device)
     datamodule = instantiate_datamodule(cfg.data)
     refiner = build_refiner(cfg, datamodule.objects, device)
-    datamodule.setup("test")
-    loader = getattr(datamodule, f"{cfg.split}_dataloader")()
-    result = evaluate(refiner, loader, datamodule.objects, device=device)
-    record = metrics_record(result, refiner=refiner.name, data=choice("data", "synthetic"))
-    path = write_metrics(Path(cfg.paths.output_dir) / "metrics.json", record)
+    result, record, path = evaluate_split(refiner, datamodule, cfg.split, Path(cfg.paths.output_dir) / "metrics.json",
+                                          data=choice("data", "synthetic"), device=device)
     log.info("refiner=%s, data=%s (%s split):\n%s\nwritten to %s", record["refiner"], record["data"], cfg.split,
              table(result), path)
     return record

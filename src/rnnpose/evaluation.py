@@ -142,8 +142,8 @@ def evaluate(
             network.train(was_training)
 
 
-def _finite_or_none(value: float | int) -> float | int | None:
-    return value if isinstance(value, int) or math.isfinite(value) else None
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
 
 
 def metrics_record(result: Mapping[str, dict], refiner: str, data: str) -> dict:
@@ -168,6 +168,17 @@ def write_metrics(path: str | Path, record: Mapping) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=2) + "\n")
     return path
+
+
+def evaluate_split(refiner: Refiner, datamodule, split: str, output_path: str | Path, *, data: str,
+                   device: str | torch.device = "cpu") -> tuple[dict[str, dict], dict, Path]:
+    """`evaluate` on a DataModule's `<split>_dataloader()` and write its metrics.json record to
+    `output_path`; `data` names the data in the record. Returns (result, record, path)."""
+    datamodule.setup("test")
+    loader = getattr(datamodule, f"{split}_dataloader")()
+    result = evaluate(refiner, loader, datamodule.objects, device=device)
+    record = metrics_record(result, refiner=refiner.name, data=data)
+    return result, record, write_metrics(output_path, record)
 
 
 def table(result: Mapping[str, dict]) -> str:

@@ -34,6 +34,13 @@ def plain(cfg: DictConfig | dict) -> dict[str, Any]:
     return container
 
 
+def choice(group: str, default: str = "") -> str:
+    """The option chosen for a config group in this run (e.g. `data` -> `synthetic`)."""
+    if not HydraConfig.initialized():
+        return default
+    return str(HydraConfig.get().runtime.choices.get(group, default))
+
+
 def instantiate_datamodule(cfg: DictConfig):
     """The DataModule of a `data/` config; keys listed in `_inputs_` (e.g. `models_dir`) feed the
     config's interpolations and are not passed to the DataModule. A missing mandatory value
@@ -91,23 +98,19 @@ def ddp_relaunch_under_multirun() -> Iterator[None]:
     """
     saved_env = {key: os.environ.get(key) for key in _DDP_ENV}
     multirun = HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
-    if not multirun:
-        try:
-            yield
-        finally:
-            _restore_env(saved_env)
-        return
-    hydra_cfg = HydraConfig.get()
-    argv, run_dir = sys.argv, hydra_cfg.run._get_node("dir")._value()
-    sys.argv = [argv[0], *hydra_cfg.overrides.task]
-    with read_write(hydra_cfg.run):
-        hydra_cfg.run.dir = hydra_cfg.runtime.output_dir
+    if multirun:
+        hydra_cfg = HydraConfig.get()
+        argv, run_dir = sys.argv, hydra_cfg.run._get_node("dir")._value()
+        sys.argv = [argv[0], *hydra_cfg.overrides.task]
+        with read_write(hydra_cfg.run):
+            hydra_cfg.run.dir = hydra_cfg.runtime.output_dir
     try:
         yield
     finally:
-        sys.argv = argv
-        with read_write(hydra_cfg.run):
-            hydra_cfg.run.dir = run_dir
+        if multirun:
+            sys.argv = argv
+            with read_write(hydra_cfg.run):
+                hydra_cfg.run.dir = run_dir
         _restore_env(saved_env)
 
 

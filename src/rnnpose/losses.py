@@ -193,16 +193,20 @@ def model_alignment_loss(T_pred: Pose, T_gt: Pose, points: Tensor, symmetric: Te
 
     Args:
         T_pred, T_gt: poses, batch B. points: B x N x 3 model points (metres).
-        symmetric: B bool; for those samples each ground-truth point is matched to its closest
-            predicted point (the ADD-S variant), so a symmetric pose is not penalised.
+        symmetric: B bool, or the indices of the True entries (`symmetric.nonzero()[:, 0]`; a
+            caller looping over iterations finds them once, as finding them waits for the device).
+            For those samples each ground-truth point is matched to its closest predicted point
+            (the ADD-S variant), so a symmetric pose is not penalised.
     Returns:
         B losses (metres).
     """
     pred = T_pred.transform(points)  # B x N x 3
     gt = T_gt.transform(points)
     loss = (pred - gt).abs().sum(-1).mean(-1)  # B
-    if symmetric is not None and bool(symmetric.any()):
-        sym = symmetric.nonzero()[:, 0]  # the N x N search runs for the symmetric samples only
+    if symmetric is None:
+        return loss
+    sym = symmetric.nonzero()[:, 0] if symmetric.dtype == torch.bool else symmetric
+    if sym.numel():  # the N x N search runs for the symmetric samples only
         pred_s, gt_s = pred[sym], gt[sym]
         with torch.no_grad():
             nearest = torch.cdist(gt_s, pred_s).argmin(-1)  # S x N: closest predicted point of each GT point
@@ -273,7 +277,7 @@ class RNNPoseLoss:
         """
         zero = points.new_zeros(points.shape[0])
         terms = {"loss_ma": zero, "loss_corr": zero, "loss_desc": zero}
-        sym = symmetric if self.symmetric_aware else None
+        sym = symmetric.nonzero()[:, 0] if self.symmetric_aware else None  # once, for every iteration
         for cycle in output.cycles:
             T_target = T_gt
             if symmetries is not None and self.symmetric_aware:

@@ -253,6 +253,7 @@ class PoseErrorMetric(Metric):
         # a missing estimate may hold any matrix: evaluate it at T_gt, then its errors become inf
         T_pred = torch.where(valid[:, None, None], T_pred, T_gt)
         errors = {name: torch.full((B,), float("nan"), dtype=torch.float64) for name in self._STATES[1:]}
+        T_twin = T_gt.clone()  # the ground truth, or its symmetric twin nearest the estimate
         for obj in obj_index.unique().tolist():
             sel = obj_index == obj
             pts, tree = self._points[obj], self._trees[obj]
@@ -261,23 +262,24 @@ class PoseErrorMetric(Metric):
             errors["add_s"][sel] = adds if self._symmetric[obj] else add_error(T_pred[sel], T_gt[sel], pts)
             if K is not None:
                 errors["proj_err"][sel] = projection_error_px(T_pred[sel], T_gt[sel], pts, K.detach().cpu()[sel])
-        T_twin = T_gt.clone()
-        for obj in obj_index.unique().tolist():
             if self._symmetries[obj] is not None:
-                sel = obj_index == obj
-                n = int(sel.sum())
-                sym = self._symmetries[obj][None].expand(n, -1, -1, -1)
-                pts = self._points[obj]
-                pts = pts[:: max(1, len(pts) // _TWIN_POINTS)]  # spread over the model, whatever its order
-                twin = closest_symmetric_pose(Pose.from_4x4(T_gt[sel]), Pose.from_4x4(T_pred[sel]), sym,
-                                              torch.ones(sym.shape[:2], dtype=torch.bool), pts[None].expand(n, -1, -1))
-                T_twin[sel] = twin.matrix()
+                T_twin[sel] = self._nearest_twin(obj, T_pred[sel], T_gt[sel])
         errors["rot_err"] = rotation_error_deg(T_pred, T_twin)
         errors["trans_err"] = translation_error_cm(T_pred, T_twin)
         for name, err in errors.items():
             err[~valid] = float("inf")
             getattr(self, name).append(err.to(self.device))
         self.obj_index.append(obj_index.to(self.device))
+
+    def _nearest_twin(self, obj: int, T_pred: torch.Tensor, T_gt: torch.Tensor) -> torch.Tensor:
+        """`T_gt @ S` for the symmetry `S` of object `obj` that brings its points nearest `T_pred`."""
+        n = T_gt.shape[0]
+        sym = self._symmetries[obj][None].expand(n, -1, -1, -1)
+        pts = self._points[obj]
+        pts = pts[:: max(1, len(pts) // _TWIN_POINTS)]  # spread over the model, whatever its order
+        twin = closest_symmetric_pose(Pose.from_4x4(T_gt), Pose.from_4x4(T_pred), sym,
+                                      torch.ones(sym.shape[:2], dtype=torch.bool), pts[None].expand(n, -1, -1))
+        return twin.matrix()
 
     def compute(self) -> dict[str, dict]:
         empty = isinstance(self.obj_index, list) and not self.obj_index

@@ -21,14 +21,14 @@ from pathlib import Path  # noqa: E402
 
 import hydra  # noqa: E402
 import lightning as L  # noqa: E402
-from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.checkpoint import load_checkpoint, network_state_dict  # noqa: E402
-from rnnpose.evaluation import NetworkRefiner, evaluate, metrics_record, table, write_metrics  # noqa: E402
+from rnnpose.evaluation import NetworkRefiner, evaluate_split, table  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
+    choice,
     ddp_relaunch_under_multirun,
     instantiate_datamodule,
     instantiate_dict,
@@ -39,13 +39,6 @@ from rnnpose.hydra_utils import (  # noqa: E402
 )
 
 log = logging.getLogger(__name__)
-
-
-def choice(group: str, default: str = "") -> str:
-    """The option chosen for a config group in this run (e.g. `data` -> `synthetic`)."""
-    if not HydraConfig.initialized():
-        return default
-    return str(HydraConfig.get().runtime.choices.get(group, default))
 
 
 def train(cfg: DictConfig) -> dict | None:
@@ -86,13 +79,9 @@ def final_evaluation(trainer: L.Trainer, module, datamodule, cfg: DictConfig, ou
         log.info("final evaluation with the best held-out checkpoint %s", best)
         module.net.load_state_dict(network_state_dict(load_checkpoint(best)))
     device = select_device(cfg.device)
-    module.net.to(device)
-    datamodule.setup("test")
-    loader = getattr(datamodule, f"{cfg.eval_split}_dataloader")()
-    result = evaluate(NetworkRefiner(module.net, module.renderer, datamodule.objects), loader, datamodule.objects,
-                      device=device)
-    record = metrics_record(result, refiner="learned", data=choice("data", "synthetic"))
-    path = write_metrics(output_dir / "metrics.json", record)
+    refiner = NetworkRefiner(module.net.to(device), module.renderer, datamodule.objects)
+    result, record, path = evaluate_split(refiner, datamodule, cfg.eval_split, output_dir / "metrics.json",
+                                          data=choice("data", "synthetic"), device=device)
     for logger in trainer.loggers:  # test/<metric>: what a wandb sweep optimises
         logger.log_metrics({f"test/{k}": v for k, v in record["mean"].items() if v is not None},
                            step=trainer.global_step)

@@ -47,12 +47,15 @@ class PyramidCache:
         self._items.clear()
 
     def batch(self, net: ObjectPointNet, host_points: Sequence[torch.Tensor], diameters: Sequence[float],
-              device: torch.device, dtype: torch.dtype) -> PointPyramid | None:
+              device: torch.device, dtype: torch.dtype,
+              digests: Sequence[bytes | None] | None = None) -> PointPyramid | None:
         """The pyramid of B objects for `net`: their host points (`N x 3` each, metres) and diameters.
 
-        Returns None when some object cannot be keyed (points not on the host): build it directly.
+        `digests`: their `points_digest`, when the caller serves several networks (computed here if
+        None). Returns None when some object cannot be keyed (points not on the host): build it directly.
         """
-        digests = [points_digest(p, d) for p, d in zip(host_points, diameters, strict=True)]
+        if digests is None:
+            digests = [points_digest(p, d) for p, d in zip(host_points, diameters, strict=True)]
         if any(d is None for d in digests):
             return None
         pyramids = []

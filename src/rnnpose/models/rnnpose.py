@@ -40,7 +40,7 @@ from .correlation import CorrelationPyramid
 from .descriptors import Descriptor2D, Descriptor3D, SimilarityScore
 from .encoder import BasicEncoder, ContextEncoder2D
 from .outputs import CycleOutput, IterationOutput, RefinerOutput
-from .pyramid_cache import PyramidCache
+from .pyramid_cache import PyramidCache, points_digest
 from .update import UpdateBlock, upsample_flow
 
 STRIDE = 8  # feature maps are at 1/8 of the crop resolution
@@ -160,17 +160,20 @@ class RNNPose(nn.Module):
         models the points come from) the KPConv neighbourhoods come from the module's
         `PyramidCache`: geometry only, built the first time an object is seen.
         """
-        learned = self.flow_source is FlowSource.LEARNED
-        nets = {"context": self.context_encoder if learned and self.context_mode is ContextMode.THREE_D else None,
-                "descriptors": self.descriptor_3d if learned and not self.similarity.disabled else None}
-        out = {}
-        for name, net in nets.items():
-            pyramid = None
-            if net is not None and objects is not None:
-                pyramid = self.pyramids.batch(net, [obj.points for obj in objects], [obj.diameter for obj in objects],
-                                              points.device, points.dtype)
-            out[name] = net(points, diameter=diameter, pyramid=pyramid) if net is not None else None  # B x N x C
-        return ObjectFeatures(out["context"], out["descriptors"])
+        if self.flow_source is not FlowSource.LEARNED:
+            return ObjectFeatures(None, None)
+        if objects is not None:
+            host_points, diameters = [o.points for o in objects], [o.diameter for o in objects]
+            digests = [points_digest(p, d) for p, d in zip(host_points, diameters, strict=True)]
+
+        def encode(net) -> Tensor:  # B x N x C
+            pyramid = None if objects is None else self.pyramids.batch(
+                net, host_points, diameters, points.device, points.dtype, digests=digests)
+            return net(points, diameter=diameter, pyramid=pyramid)
+
+        context = encode(self.context_encoder) if self.context_mode is ContextMode.THREE_D else None
+        descriptors = None if self.similarity.disabled else encode(self.descriptor_3d)
+        return ObjectFeatures(context, descriptors)
 
     def forward(
         self,
