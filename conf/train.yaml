@@ -1,4 +1,4 @@
-# python -m rnnpose.train: the paper's training (DESIGN.md §5) on synthetic renders of the
+# python -m rnnpose.train: the paper's training (Sec. 4.1) on synthetic renders of the
 # built-in objects. Experiments compose on top (`experiment` is not in this list):
 #   python -m rnnpose.train +experiment=quickstart
 #   python -m rnnpose.train +experiment=[quickstart,ablation_no_rect]

@@ -1,4 +1,4 @@
-"""Synthetic training samples rendered on the fly (DESIGN.md §4 sample schema).
+"""Synthetic training samples rendered on the fly (the sample keys of the README).
 
 Each sample places one object of the registry at a random ground-truth pose in a virtual
 LINEMOD-like camera, disturbs that pose into `T_init`, and renders the observed patch
@@ -60,7 +60,7 @@ class SampleError(RuntimeError):
 
 
 class SyntheticPoseDataset(Dataset):
-    """On-the-fly samples of `objects` in the schema of DESIGN.md §4.
+    """On-the-fly samples of `objects` with the sample keys of the README.
 
     Args:
         objects: the object registry.

@@ -1,5 +1,5 @@
 """Feature rendering: kNN inverse-distance interpolation of per-point features at the visible
-surface points (DESIGN.md §4), against a per-sample reference, with gradients to features only."""
+surface points, against a per-sample reference, with gradients to features only."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-# On-the-fly synthetic samples of the built-in objects (DESIGN.md §4). Initial-pose noise comes
-# from the perturb group: perturb@data.train_noise (default deepim_train) and
-# perturb@data.eval_noise (default paper_robust).
+# On-the-fly synthetic samples of the built-in objects (the sample keys of the README).
+# Initial-pose noise comes from the perturb group: perturb@data.train_noise (default
+# deepim_train) and perturb@data.eval_noise (default paper_robust).
 _target_: rnnpose.data_modules.synthetic_datamodule.SyntheticDataModule
 objects:
   _target_: rnnpose.objects.builtin_objects

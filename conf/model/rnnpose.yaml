@@ -1,5 +1,5 @@
-# The paper's network (DESIGN.md §5): RAFT basic encoder 64-96-128 -> 256 at 1/8, all-pairs
-# correlation with 4 levels and radius 4, separable ConvGRU with hidden 128, a KPConv 3D context
+# The paper's network (Sec. 4.1 and its public code): RAFT basic encoder 64-96-128 -> 256 at
+# 1/8, all-pairs correlation with 4 levels and radius 4, separable ConvGRU with hidden 128, a KPConv 3D context
 # of 256 channels (128 hidden + 128 input), 32-d 3D and 2D descriptors, 3 cycles x 4 iterations,
 # 240 x 240 zoom-in crops.
 _target_: rnnpose.models.rnnpose.RNNPose

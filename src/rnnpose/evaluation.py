@@ -1,7 +1,7 @@
 """The evaluation loop shared by `rnnpose.evaluate`, the checkpoint evaluation callback and the
 end of `rnnpose.train`: refine every batch of a loader, accumulate the paper's metrics.
 
-A refiner maps a batch (DESIGN.md §4) to pose estimates `B x 4 x 4` and a validity mask `B`:
+A refiner maps a batch (the README's sample keys) to pose estimates `B x 4 x 4` and a validity mask `B`:
 `IdentityRefiner` returns the initial poses; `NetworkRefiner` runs an RNNPose network, whose
 `flow_source` makes it the learned refiner or the `oracle` / `classical` baselines.
 """

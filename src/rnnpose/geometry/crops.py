@@ -46,7 +46,7 @@ def _check_box(box: Tensor) -> None:
 def zoom_in_window(
     T_m2c: Pose, camera: Camera, points: Tensor, padding: float = 0.1, min_size: float = 1.0
 ) -> Tensor:
-    """Square window around the projected model points (DESIGN §4, zoom-in crop).
+    """Square window around the projected model points (the zoom-in crop).
 
     Args:
         T_m2c: model to camera, batch shape ``B``.

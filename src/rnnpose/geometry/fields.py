@@ -39,7 +39,7 @@ def pose_induced_field(
         depth: ``B x H x W`` reference depth (metres, 0 = background).
         camera: reference camera, batch shape ``B`` (or unbatched).
         T_delta: reference camera to target camera, batch shape ``B`` (or unbatched).
-        camera_target: target camera; defaults to ``camera`` (shared crop intrinsics, DESIGN §3).
+        camera_target: target camera; defaults to ``camera`` (shared crop intrinsics).
         require_inside: also mark invalid where ``C(x)`` falls outside the target image.
     Returns:
         ``corr B x H x W x 2`` absolute target pixel coordinates and ``valid B x H x W``

@@ -1,6 +1,6 @@
 """Initial-pose perturbation: Euler-angle Gaussian rotation noise and per-axis translation noise.
 
-The two reference settings of DESIGN §5: ``DEEPIM_TRAIN`` (training, Euler N(0, 15 deg) per axis,
+The two reference settings: ``DEEPIM_TRAIN`` (training, Euler N(0, 15 deg) per axis,
 t_xy N(0, 1 cm), t_z N(0, 5 cm), total angle <= 45 deg, rejection-sampled) and ``PAPER_ROBUST``
 (the robustness study, Euler N(0, 10 deg), t_xy N(0, 3 cm), t_z N(0, 15 cm), no limit).
 """

@@ -1,6 +1,6 @@
 """Feature rendering: per-pixel features from per-point features of the visible surface.
 
-DESIGN.md §4: the reference render's depth gives each foreground pixel a 3D point `X_ref`
+The reference render's depth gives each foreground pixel a 3D point `X_ref`
 (camera frame); `T_m2c^-1` moves it into the model frame, where the per-point features (3D
 context, 3D descriptors) are interpolated from the k nearest model points with inverse-distance
 weights. Only the features carry gradient; geometry and therefore the weights do not.

@@ -30,7 +30,7 @@ from torch import Tensor  # noqa: E402
 
 from rnnpose.render.base import Lighting, LightSample, RenderOutput  # noqa: E402
 
-# OpenCV camera -> OpenGL camera (y and z flipped), DESIGN.md §3.
+# OpenCV camera -> OpenGL camera (y and z flipped).
 CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
