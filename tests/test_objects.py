@@ -85,11 +85,11 @@ def test_unsupported_suffix(tmp_path):
 
 
 @pytest.mark.parametrize("suffix", [".ply", ".obj", ".glb"])
-def test_round_trip_and_scale(tmp_path, suffix):
+def test_round_trip_and_units(tmp_path, suffix):
     box = trimesh.creation.box((100.0, 200.0, 300.0))
     box.visual.vertex_colors = [200, 30, 30, 255]
     box.export(tmp_path / f"box{suffix}")
-    mesh = load_mesh(tmp_path / f"box{suffix}", scale=1e-3)
+    mesh = load_mesh(tmp_path / f"box{suffix}", units="mm")
     np.testing.assert_allclose(mesh.extents, [0.1, 0.2, 0.3], atol=1e-9)
     assert mesh.visual.kind in ("vertex", "face", "texture")
 
@@ -202,7 +202,7 @@ def test_load_mesh_folder(tmp_path):
     trimesh.creation.box((100.0, 100.0, 100.0)).export(tmp_path / "cube.ply")
     trimesh.creation.cylinder(50.0, 100.0).export(tmp_path / "roll.obj")
     (tmp_path / "readme.txt").write_text("not a mesh")
-    reg = load_mesh_folder(tmp_path, scale=1e-3, num_points=32, symmetric=["roll"])
+    reg = load_mesh_folder(tmp_path, units="mm", num_points=32, symmetric=["roll"])
     assert reg.names == ["cube", "roll"]
     assert reg.symmetric.tolist() == [False, True]
     assert reg.diameters[0] == pytest.approx(np.sqrt(3) * 0.1, rel=1e-6)

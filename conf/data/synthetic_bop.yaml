@@ -1,4 +1,5 @@
-# Synthetic samples of the objects of a BOP models folder (mm, models_info.json):
+# Synthetic samples of the objects of a BOP models folder (models_info.json, meshes in mm: the
+# BOP format fixes the units, so unlike synthetic_meshes this config has no `units` key):
 #   python -m rnnpose.train data=synthetic_bop data.models_dir=/data/lmo/models \
 #       data.eval_models_dir=/data/lmo/models_eval
 defaults:

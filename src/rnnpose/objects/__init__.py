@@ -22,7 +22,7 @@ from rnnpose.objects.bop_scenes import (
     read_test_targets,
 )
 from rnnpose.objects.builtin import BUILTIN_OBJECTS, builtin_objects, builtin_mesh
-from rnnpose.objects.io import concatenate_keeping_visuals, load_mesh, load_mesh_folder
+from rnnpose.objects.io import Units, concatenate_keeping_visuals, load_mesh, load_mesh_folder
 from rnnpose.objects.model import (
     DEFAULT_NUM_POINTS,
     ObjectModel,
@@ -41,6 +41,7 @@ __all__ = [
     "GtInstance",
     "ObjectModel",
     "ObjectRegistry",
+    "Units",
     "best_estimates",
     "bop_object_id",
     "bop_object_name",

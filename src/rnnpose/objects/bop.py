@@ -1,7 +1,8 @@
 """BOP models folders: `obj_XXXXXX.ply` in millimetres plus `models_info.json`.
 
-Converts to metres once, here: vertices, diameters and the translations of symmetry
-transformations (discretised as in the BOP toolkit, see `rnnpose.objects.symmetry`).
+Millimetres are the BOP format's unit (`BOP_UNITS`), not a setting. Converts to metres once,
+here: vertices, diameters and the translations of symmetry transformations (discretised as in
+the BOP toolkit, see `rnnpose.objects.symmetry`).
 """
 
 from __future__ import annotations
@@ -12,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from rnnpose.objects.io import load_mesh
+from rnnpose.objects.io import Units, load_mesh
 from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.objects.symmetry import symmetry_set
 
-MM_TO_M = 1e-3
+BOP_UNITS = Units.MM  # models, models_info.json, scene_gt.json and results files
+MM_TO_M = BOP_UNITS.metres
 
 
 def bop_object_name(obj_id: int) -> str:
@@ -92,10 +94,10 @@ def load_bop_models(
     objects = []
     for obj_id in ids:
         name = bop_object_name(obj_id)
-        mesh = load_mesh(_model_file(models_dir, name), scale=MM_TO_M)
+        mesh = load_mesh(_model_file(models_dir, name), units=BOP_UNITS)
         eval_points = None
         if eval_models_dir is not None:
-            eval_mesh = load_mesh(_model_file(Path(eval_models_dir), name), scale=MM_TO_M)
+            eval_mesh = load_mesh(_model_file(Path(eval_models_dir), name), units=BOP_UNITS)
             eval_points = np.asarray(eval_mesh.vertices, dtype=np.float32)
         entry = info[obj_id]
         if "diameter" not in entry:

@@ -1,31 +1,54 @@
-"""Loading object meshes (PLY / OBJ / GLB) through trimesh, keeping their visuals.
+"""Loading object meshes (PLY / OBJ / GLB) through trimesh, keeping their visuals, in metres.
 
 Errors name the file and the problem: a missing path, an empty file, a file that does not
-parse as its format, a point cloud or a scene without triangles.
+parse as its format, a point cloud or a scene without triangles. A mesh whose size is implausible for its `units`
+(millimetres read as metres, or the reverse) is loaded with a warning.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable, Mapping
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
+from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel, compute_diameter
 from rnnpose.objects.registry import ObjectRegistry
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf")
+PLAUSIBLE_DIAMETER_M = (0.005, 10.0)  # objects a pose refiner sees: 5 mm to 10 m across
 
 
-def load_mesh(path: str | Path, scale: float = 1.0) -> trimesh.Trimesh:
-    """Read one mesh file as a single `trimesh.Trimesh` with its vertex colours or texture.
+class Units(str, Enum):
+    """The length unit of a mesh file's coordinates; meshes are converted to metres on loading."""
+
+    M = "m"
+    CM = "cm"
+    MM = "mm"
+
+    @property
+    def metres(self) -> float:
+        """Metres per unit: the factor applied to the vertices."""
+        return {"m": 1.0, "cm": 1e-2, "mm": 1e-3}[self.value]
+
+    @classmethod
+    def _missing_(cls, value: object) -> "Units":
+        raise ValueError(f"units must be one of {[u.value for u in cls]}, got {value!r}")
+
+
+def load_mesh(path: str | Path, units: Units | str = Units.M) -> trimesh.Trimesh:
+    """Read one mesh file as a single `trimesh.Trimesh` in metres with its vertex colours or texture.
 
     A scene with several geometries (GLB, OBJ with several materials) is flattened with its
     node transforms and concatenated into one mesh; textures are packed into one atlas by
     trimesh, and a mix of textured and vertex-coloured parts becomes vertex colours.
-    `scale` multiplies the vertices (0.001 for millimetre files). Vertex order is kept.
+    `units` ("m", "cm", "mm") is the unit of the file's coordinates. Vertex order is kept.
+    Warns when the diameter in metres lies outside `PLAUSIBLE_DIAMETER_M`.
     """
+    units = Units(units)
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"mesh file not found: {path}")
@@ -44,9 +67,29 @@ def load_mesh(path: str | Path, scale: float = 1.0) -> trimesh.Trimesh:
         raise ValueError(f"{path}: mesh has no faces (a point cloud is not an object model)")
     if not np.isfinite(mesh.vertices).all():
         raise ValueError(f"{path}: mesh has non-finite vertex coordinates")
-    if scale != 1.0:
-        mesh.apply_scale(scale)
+    if units is not Units.M:
+        mesh.apply_scale(units.metres)
+    _warn_if_implausible_size(path, mesh, units)
     return mesh
+
+
+def _warn_if_implausible_size(path: Path, mesh: trimesh.Trimesh, units: Units) -> None:
+    low, high = PLAUSIBLE_DIAMETER_M
+    diameter = compute_diameter(mesh.vertices)
+    if low <= diameter <= high:
+        return
+    file_diameter = diameter / units.metres
+    others = [u for u in Units if u is not units and low <= file_diameter * u.metres <= high]
+    suggestion = (
+        "; ".join(f"units={u.value!r} would give {file_diameter * u.metres:.3g} m" for u in others)
+        if others
+        else "no other units gives a plausible size"
+    )
+    warnings.warn(
+        f"{path}: diameter {diameter:.3g} m with units={units.value!r} is implausible for an object "
+        f"(expected {low * 1e3:g} mm to {high:g} m); {suggestion}",
+        stacklevel=3,
+    )
 
 
 def _as_single_mesh(loaded: object, path: Path) -> trimesh.Trimesh:
@@ -85,7 +128,7 @@ def _kinds(scene: trimesh.Scene) -> str:
 
 def load_mesh_folder(
     folder: str | Path,
-    scale: float = 1.0,
+    units: Units | str = Units.M,
     num_points: int = DEFAULT_NUM_POINTS,
     symmetric: Iterable[str] = (),
     symmetries: Mapping[str, np.ndarray] | None = None,
@@ -93,10 +136,11 @@ def load_mesh_folder(
 ) -> ObjectRegistry:
     """Every mesh file of `folder` (sorted by name) as an object named after its file stem.
 
-    Diameters are computed from the vertices. `symmetric` names the objects evaluated with
+    `units` ("m", "cm", "mm") is the unit of every file's coordinates; the registry is in
+    metres. Diameters are computed from the vertices. `symmetric` names the objects evaluated with
     ADD-S; `symmetries` optionally maps names to `S x 4 x 4` transformations (metres).
     """
-    folder = Path(folder)
+    folder, units = Path(folder), Units(units)
     if not folder.is_dir():
         raise FileNotFoundError(f"mesh folder not found: {folder}")
     suffixes = tuple(s.lower() for s in suffixes)
@@ -114,7 +158,7 @@ def load_mesh_folder(
         objects.append(
             ObjectModel.from_mesh(
                 path.stem,
-                load_mesh(path, scale=scale),
+                load_mesh(path, units=units),
                 num_points=num_points,
                 symmetries=sym,
                 symmetric=True if path.stem in symmetric else (None if sym is not None else False),
