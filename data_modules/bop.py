@@ -106,14 +106,17 @@ class BopRefinementDataset(Dataset):
             raise ValueError("give exactly one source of initial poses: init_poses (a results CSV) or noise")
         self.objects, self.noise, self.seed = objects, noise, int(seed)
         self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
-        estimates = best_estimates(read_bop_results_csv(init_poses)) if init_poses is not None else None
-        self.instances = []
-        for scene_id, im_id, rgb, K, obj_index, T_gt in scan_split(Path(split_dir), objects, scene_ids):
-            T_init = None
-            if estimates is not None:
-                est = estimates.get((scene_id, im_id, bop_object_id(objects[obj_index].name)))
-                T_init = est.T_m2c if est is not None else None
-            self.instances.append(_Instance(scene_id, im_id, rgb, K, obj_index, T_gt, T_init))
+        rows = scan_split(Path(split_dir), objects, scene_ids)
+        keys = [(scene_id, im_id, bop_object_id(objects[obj_index].name)) for scene_id, im_id, _, _, obj_index, _ in rows]
+        estimates = {}
+        if init_poses is not None:  # rejected rows are dropped first: an instance's valid hypothesis wins
+            from rnnpose.objects import match_estimates, read_bop_results
+
+            estimates = match_estimates(read_bop_results(init_poses), keys)
+        self.instances = [
+            _Instance(scene_id, im_id, rgb, K, obj_index, T_gt, estimates[key].T_m2c if key in estimates else None)
+            for key, (scene_id, im_id, rgb, K, obj_index, T_gt) in zip(keys, rows)
+        ]
         if not self.instances:
             raise ValueError(f"{split_dir}: no annotated instance of the objects {objects.names}")
 

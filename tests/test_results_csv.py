@@ -7,9 +7,12 @@ import re
 import numpy as np
 import pytest
 
+from rnnpose.data_modules.bop import BopDataModule, BopRefinementDataset
 from rnnpose.objects import (
     BopResults,
     RejectedRow,
+    bop_object_id,
+    load_bop_models,
     match_estimates,
     read_bop_results,
     read_bop_results_csv,
@@ -184,3 +187,69 @@ def test_no_matching_row_is_an_error_naming_the_ids(tmp_path):
 def test_rejected_row_prints_as_path_line_reason(tmp_path):
     assert str(RejectedRow(tmp_path / "a.csv", 7, None, "malformed row: 2 fields, expected 7")) == (
         f"{tmp_path / 'a.csv'}:7: malformed row: 2 fields, expected 7")
+
+
+# --- the data module on the LM-O sample -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def lmo_objects(lmo_sample):
+    return load_bop_models(lmo_sample / "models", num_points=32)
+
+
+def test_dataset_drops_rejected_rows_before_choosing(lmo_sample, lmo_objects, tmp_path, caplog):
+    """Instance (2, 3, 5) has a good row and a better-scored NaN one; (2, 3, 6) only a bad one."""
+    good = _row(obj=5, score="0.5", R=IDENTITY, t="137.8 47.8 998.0")
+    path = _write(tmp_path, _row(obj=5, score="0.99", t="nan 0 1000"), good, _row(obj=6, t="0.1 0.1 1.0"))
+    caplog.set_level(logging.INFO)
+    dataset = BopRefinementDataset(lmo_sample / "test", lmo_objects, init_poses=path)
+    by_key = {(i.scene_id, i.im_id, lmo_objects[i.obj_index].name): i for i in dataset.instances}
+    np.testing.assert_allclose(by_key[(2, 3, "obj_000005")].T_init[:3, 3], [0.1378, 0.0478, 0.998])
+    assert by_key[(2, 3, "obj_000006")].T_init is None
+    assert sum(i.T_init is not None for i in dataset.instances) == 1
+    assert f"{path}: 3 rows read, 1 of 150 instances matched, 2 rows rejected" in caplog.messages
+
+
+def test_dataset_without_any_matching_row_fails(lmo_sample, lmo_objects, tmp_path):
+    path = _write(tmp_path, _row(scene=7, obj=2), _row(scene=7, obj=3, im=9))
+    with pytest.raises(ValueError, match=r"no valid row matches .* scenes \[7\] and objects \[2, 3\], the dataset's "
+                                         r"instances for scenes \[2\] and objects \[1, 5, 6, 8, 9, 10, 11, 12\]"):
+        BopRefinementDataset(lmo_sample / "test", lmo_objects, init_poses=path)
+
+
+def test_lmo_csv_with_three_bad_rows_end_to_end(lmo_sample, tmp_path, caplog):
+    """A NaN, a non-rotation and a translation in metres leave exactly those instances (and the
+    published file's placeholder rows) without an initial pose; every other one is unchanged."""
+    original = lmo_sample / "init_poses" / "coarse_lmo-test.csv"
+    rows = [line.split(",") for line in original.read_text().splitlines()]  # rows[n - 1]: line n
+    placeholders = {tuple(map(int, r[:3])) for r in rows[1:] if float(r[3]) == 0 and r[5] == "0.0 0.0 0.0"}
+    assert len(placeholders) == 14
+    edits = {  # line: (column, value)
+        2: (5, "nan " + rows[1][5].split(maxsplit=1)[1]),  # NaN in t
+        3: (4, "2 0 0 0 2 0 0 0 2"),  # an R that is not a rotation
+        4: (5, " ".join(str(float(v) / 1000) for v in rows[3][5].split())),  # t in metres
+    }
+    for line, (column, value) in edits.items():
+        rows[line - 1][column] = value
+    edited = tmp_path / "coarse_edited.csv"
+    edited.write_text("\n".join(",".join(r) for r in rows) + "\n")
+    bad_keys = {tuple(map(int, rows[line - 1][:3])) for line in edits}
+
+    reference = BopDataModule(str(lmo_sample), init_poses=str(original), eval_models_dir=None, num_points=32)
+    caplog.clear()
+    caplog.set_level(logging.INFO)
+    dm = BopDataModule(str(lmo_sample), init_poses=str(edited), eval_models_dir=None, num_points=32, patch_size=32)
+    rejected = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(rejected) == 17 and [m.split(": ", 1)[0] for m in rejected[:3]] == [f"{edited}:{n}" for n in edits]
+    assert f"{edited}: 141 rows read, 124 of 150 instances matched, 17 rows rejected" in caplog.messages
+
+    for index, (inst, ref) in enumerate(zip(dm.dataset.instances, reference.dataset.instances, strict=True)):
+        key = (inst.scene_id, inst.im_id, bop_object_id(dm.objects[inst.obj_index].name))
+        if key in bad_keys or key in placeholders:
+            assert not bool(dm.dataset[index]["has_init"]), key
+        elif ref.T_init is None:  # not detected in the published file either
+            assert inst.T_init is None
+        else:
+            np.testing.assert_array_equal(inst.T_init, ref.T_init)
+    assert sum(i.T_init is None for i in dm.dataset.instances) == 26
+    assert sum(i.T_init is None for i in reference.dataset.instances) == 23
