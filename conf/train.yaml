@@ -28,7 +28,6 @@ module:
     _target_: torch.optim.lr_scheduler.CosineAnnealingLR
     _partial_: true
     eta_min: 0.0
-  num_images: 4                    # validation overlays logged per epoch (0: none)
 
 renderer:                          # one per process; its EGL context is created on first use
   _target_: rnnpose.render.pyrender_backend.PyrenderRenderer
@@ -42,3 +41,4 @@ evaluate: true                     # evaluate on the test split at the end: tabl
 eval_split: test
 optimized_metric: add_s_0.1d       # mean metric returned to Hydra sweepers (e.g. hydra/sweeper=optuna)
 device: auto                       # device of the final evaluation
+num_figures: 8                     # overlays/<object>.png of the final evaluation

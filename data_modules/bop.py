@@ -10,6 +10,7 @@ disturbed with a `PoseNoise` (the paper's robustness protocol).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,18 +21,20 @@ from PIL import Image
 from torch.utils.data import DataLoader, Dataset
 
 from rnnpose.geometry import Camera, Pose
-from rnnpose.geometry.crops import crop_image, zoom_in_window
+from rnnpose.geometry.crops import observed_patch
 from rnnpose.geometry.perturb import PoseNoise, perturb_pose
 from rnnpose.objects import (
     ObjectRegistry,
-    best_estimates,
     bop_object_id,
     bop_object_name,
     load_bop_models,
-    read_bop_results_csv,
+    match_estimates,
+    read_bop_results,
     read_scene_camera,
     read_scene_gt,
 )
+
+log = logging.getLogger(__name__)
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
 # An initial pose for instances the estimator missed: the object 1 m in front of the camera.
@@ -92,7 +95,8 @@ class BopRefinementDataset(Dataset):
     Args:
         split_dir: the split folder (e.g. `.../lmo/test`).
         objects: the registry of the split's objects (BOP names `obj_000001`...).
-        init_poses: a BOP results CSV of initial poses; instances without a row get `has_init` False.
+        init_poses: a BOP results CSV of initial poses; instances without a valid row (rejected rows
+            are logged with their line) get `has_init` False.
         noise: without `init_poses`, disturb the ground truth with this noise instead (seeded per instance).
         patch_size, patch_padding: the observed patch around the initial pose.
         scene_ids: restrict to these scenes.
@@ -110,8 +114,6 @@ class BopRefinementDataset(Dataset):
         keys = [(scene_id, im_id, bop_object_id(objects[obj_index].name)) for scene_id, im_id, _, _, obj_index, _ in rows]
         estimates = {}
         if init_poses is not None:  # rejected rows are dropped first: an instance's valid hypothesis wins
-            from rnnpose.objects import match_estimates, read_bop_results
-
             estimates = match_estimates(read_bop_results(init_poses), keys)
         self.instances = [
             _Instance(scene_id, im_id, rgb, K, obj_index, T_gt, estimates[key].T_m2c if key in estimates else None)
@@ -139,8 +141,15 @@ class BopRefinementDataset(Dataset):
         image_t = torch.from_numpy(image).permute(2, 0, 1)[None].double()  # 1 x 3 x H x W
         camera = Camera.from_K(torch.from_numpy(inst.K), (image.shape[1], image.shape[0]))
         points = self.objects[inst.obj_index].points.double()[None]
-        box = zoom_in_window(T_init.unsqueeze(0), camera, points, padding=self.patch_padding)
-        patch, patch_camera = crop_image(image_t, camera, box, self.patch_size)
+        try:
+            patch, patch_camera, _ = observed_patch(image_t, camera, T_init.unsqueeze(0), points, self.patch_size,
+                                                    self.patch_padding)
+        except ValueError as error:  # an estimate that cannot be cropped (behind the camera): a missed instance
+            log.warning("scene %d, image %d, %s: initial pose not usable (%s); counted as missed", inst.scene_id,
+                        inst.im_id, self.objects[inst.obj_index].name, error)
+            has_init, T_init = False, Pose.from_4x4(torch.from_numpy(_MISSING_INIT))
+            patch, patch_camera, _ = observed_patch(image_t, camera, T_init.unsqueeze(0), points, self.patch_size,
+                                                    self.patch_padding)
         return {
             "image": patch[0].float().clamp(0, 1),
             "K": patch_camera.K[0].float(),

@@ -1,11 +1,10 @@
 """The LightningModule of RNNPose: the network, its loss, its optimiser and what is logged.
 
-The module owns the loss (`RNNPoseLoss`, configurable weights), the validation metrics
-(`PoseErrorMetric`) and the pictures; the network returns the same `RefinerOutput` in training
-and validation. The renderer is passed in or created on first use in each process (its EGL
+The module owns the loss (`RNNPoseLoss`, configurable weights) and the optimiser; held-out
+evaluation is the `EvaluationCallback`'s, through the same `rnnpose.Refiner` as
+`rnnpose.evaluate`. The renderer is passed in or created on first use in each process (its EGL
 context is per process and never pickled); the object registry comes from the DataModule
-(`trainer.datamodule.objects`) or is passed in for evaluation. Nothing computed in a step is
-kept on the module.
+(`trainer.datamodule.objects`) or is passed in. Nothing computed in a step is kept on the module.
 """
 
 from __future__ import annotations
@@ -15,24 +14,21 @@ from typing import Any, Callable, Mapping
 
 import lightning as L
 import torch
-from lightning.pytorch.utilities import rank_zero_info
 from torch import Tensor
 
-from rnnpose.evaluation import METRIC_KEYS, table
+from rnnpose.checkpoint import CHECKPOINT_FORMAT
 from rnnpose.geometry import Pose
 from rnnpose.losses import RNNPoseLoss
-from rnnpose.metrics import PoseErrorMetric
+from rnnpose.models.loop import RefinementLoop
 from rnnpose.models.outputs import RefinerOutput
-from rnnpose.models.rnnpose import RNNPose
-from rnnpose.objects.registry import ObjectRegistry, stack_symmetries
+from rnnpose.objects.batch import ObjectBatch
+from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
-from .images import log_image, overlay_sheet
-
 
 class RNNPoseModule(L.LightningModule):
-    """Trains an `RNNPose` network.
+    """Trains the RNNPose network (a `RefinementLoop` with a learned field estimator).
 
     Args:
         net: the network.
@@ -42,20 +38,18 @@ class RNNPoseModule(L.LightningModule):
             `CosineAnnealingLR` without `T_max` anneals over all training steps.
         renderer: the reference renderer; default: a `PyrenderRenderer` made on first use.
         objects: the object registry; default: the DataModule's `objects`, read in `setup`.
-        num_images: validation samples drawn in the overlay logged each epoch (0: none).
         config: the composed run configuration as a plain dict, saved as a hyperparameter so
-            that a checkpoint can rebuild its network (`rnnpose.evaluate`).
+            that a checkpoint can rebuild its network and patch settings (`rnnpose.Refiner`).
     """
 
     def __init__(
         self,
-        net: RNNPose,
+        net: RefinementLoop,
         loss: RNNPoseLoss,
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., Any] | None = None,
         renderer: Renderer | None = None,
         objects: ObjectRegistry | None = None,
-        num_images: int = 4,
         config: dict | None = None,
     ) -> None:
         super().__init__()
@@ -68,8 +62,6 @@ class RNNPoseModule(L.LightningModule):
         self.scheduler_factory = scheduler
         self._renderer = renderer
         self.objects = objects
-        self.num_images = int(num_images)
-        self.val_metric: PoseErrorMetric | None = None
 
     @property
     def renderer(self) -> Renderer:
@@ -84,60 +76,29 @@ class RNNPoseModule(L.LightningModule):
                 raise RuntimeError("RNNPoseModule needs an object registry: pass objects=... or fit with a "
                                    "DataModule that has an `objects` registry")
             self.objects = datamodule.objects
-        if self.val_metric is None:
-            self.val_metric = PoseErrorMetric.from_registry(self.objects)
 
     # ------------------------------------------------------------------------------------
-    def forward(self, batch: Mapping[str, Tensor], objects: list | None = None) -> RefinerOutput:
-        """Refine a batch; `objects`: its object models, looked up from `obj_index` if None."""
+    def forward(self, batch: Mapping[str, Tensor], objects: ObjectBatch | None = None) -> RefinerOutput:
+        """Refine a batch; `objects`: its `ObjectBatch`, looked up from `obj_index` if None."""
         if objects is None:
-            objects = [self.objects[i] for i in batch["obj_index"].tolist()]
+            objects = self.objects.batch(batch["obj_index"]).to(self.device)
         return self.net(batch["image"], batch["K"], batch["T_init"], objects, self.renderer)
 
-    def _step(self, batch: Mapping[str, Tensor]) -> tuple[RefinerOutput, Tensor, dict[str, Tensor]]:
-        index = batch["obj_index"].cpu()
-        objects = [self.objects[i] for i in index.tolist()]
-        output = self(batch, objects)
-        points = self.objects.points[index].to(self.device)  # B x N x 3
-        diameter = self.objects.diameters[index].to(self.device)
-        symmetric = self.objects.symmetric[index].to(self.device)
-        symmetries = tuple(x.to(self.device) for x in stack_symmetries(objects))
-        total, terms = self.loss(output, Pose.from_4x4(batch["T_gt"]), points, diameter, symmetric, batch["K"],
-                                 batch.get("depth_gt"), batch.get("mask_gt"), symmetries=symmetries)
-        return output, total, terms
-
-    def _log_terms(self, split: str, total: Tensor, terms: dict[str, Tensor], output: RefinerOutput) -> None:
-        batch_size = total.shape[0]
-        on_step = split == "train"
-        self.log(f"{split}/loss", total.mean(), prog_bar=True, on_step=on_step, on_epoch=True,
-                 batch_size=batch_size, sync_dist=not on_step)
-        failed = torch.stack([it.failed for cycle in output.cycles for it in cycle.iterations]).float().mean()
-        values = {f"{split}/{name}": value.mean() for name, value in terms.items()}
-        values[f"{split}/lm_failed"] = failed
-        self.log_dict(values, on_step=on_step, on_epoch=True, batch_size=batch_size, sync_dist=not on_step)
-
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
-        output, total, terms = self._step(batch)
-        self._log_terms("train", total, terms, output)
+        objects = self.objects.batch(batch["obj_index"]).to(self.device)
+        output = self(batch, objects)
+        total, terms = self.loss(output, objects, Pose.from_4x4(batch["T_gt"]), batch["K"], batch.get("depth_gt"),
+                                 batch.get("mask_gt"))
+        B = total.shape[0]
+        self.log("train/loss", total.mean(), prog_bar=True, on_step=True, on_epoch=True, batch_size=B)
+        failed = torch.stack([it.failed for cycle in output.cycles for it in cycle.iterations]).float().mean()
+        values = {f"train/{name}": value.mean() for name, value in terms.items()}
+        values["train/lm_failed"] = failed
+        self.log_dict(values, on_step=True, on_epoch=True, batch_size=B)
         return total.mean()
 
-    def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> None:
-        output, total, terms = self._step(batch)
-        self._log_terms("val", total, terms, output)
-        self.val_metric.update(batch["obj_index"], output.T_final.matrix().detach(), batch["T_gt"], K=batch["K"],
-                               valid=batch.get("has_init"))
-        if batch_idx == 0 and self.num_images > 0 and self.trainer.is_global_zero and not self.trainer.sanity_checking:
-            log_image(self.trainer, "val/overlays", overlay_sheet(batch, output, self.objects, self.num_images))
-
-    def on_validation_epoch_end(self) -> None:
-        result = self.val_metric.compute()
-        self.val_metric.reset()
-        if not result["per_object"]:
-            return
-        for key in METRIC_KEYS:
-            self.log(f"val/{key}", float(result["mean"][key]), sync_dist=True)
-        if not self.trainer.sanity_checking:
-            rank_zero_info(f"validation, epoch {self.current_epoch}:\n{table(result)}")
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["rnnpose_format"] = CHECKPOINT_FORMAT
 
     # ------------------------------------------------------------------------------------
     def configure_optimizers(self) -> Any:

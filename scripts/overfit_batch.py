@@ -22,20 +22,15 @@ from rnnpose.data_modules.synthetic import SyntheticPoseDataset
 from rnnpose.geometry import Pose
 from rnnpose.geometry.perturb import DEEPIM_TRAIN
 from rnnpose.losses import RNNPoseLoss
-from rnnpose.metrics import add_s_error
+from rnnpose.metrics import pose_errors
 from rnnpose.objects import builtin_objects
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
 
 def relative_errors(T_pred: torch.Tensor, batch: dict, objects) -> list[float]:
     """ADD(-S) of each sample divided by its object's diameter."""
-    out = []
-    for i, index in enumerate(batch["obj_index"].tolist()):
-        obj = objects[index]
-        err = add_s_error(T_pred[i:i + 1].double(), batch["T_gt"][i:i + 1].double(), obj.eval_points.double(),
-                          obj.symmetric)
-        out.append(float(err) / obj.diameter)
-    return out
+    errors = pose_errors(objects, T_pred, batch["T_gt"])["add_s"] / objects.diameters.double()
+    return errors.tolist()
 
 
 def overfit(steps: int, batch_size: int, lr: float, overrides: list[str], every: int = 25, seed: int = 0,
@@ -48,10 +43,7 @@ def overfit(steps: int, batch_size: int, lr: float, overrides: list[str], every:
     dataset = SyntheticPoseDataset(objects, renderer, length=batch_size, split="val", noise=DEEPIM_TRAIN,
                                    patch_size=patch_size, seed=seed)
     batch = torch.utils.data.default_collate([dataset[i] for i in range(batch_size)])
-    objs = [objects[int(i)] for i in batch["obj_index"]]
-    points = torch.stack([o.points for o in objs])
-    diameter = torch.tensor([o.diameter for o in objs])
-    symmetric = torch.tensor([o.symmetric for o in objs])
+    objs = objects.batch(batch["obj_index"])
     T_gt = Pose.from_4x4(batch["T_gt"])
     criterion = RNNPoseLoss()
     optimizer = torch.optim.Adam(model.parameters(), lr=lr)
@@ -60,10 +52,9 @@ def overfit(steps: int, batch_size: int, lr: float, overrides: list[str], every:
     start = time.time()
     for step in range(steps + 1):
         output = model(batch["image"], batch["K"], batch["T_init"], objs, renderer)
-        total, terms = criterion(output, T_gt, points, diameter, symmetric, batch["K"], batch["depth_gt"],
-                                 batch["mask_gt"])
+        total, terms = criterion(output, objs, T_gt, batch["K"], batch["depth_gt"], batch["mask_gt"])
         loss = total.mean()
-        errors = relative_errors(output.T_final.matrix().detach(), batch, objects)
+        errors = relative_errors(output.T_final.matrix().detach(), batch, objs)
         history.append((loss.item(), errors))
         if verbose and step % every == 0:
             parts = " ".join(f"{k}={v.mean().item():.3f}" for k, v in terms.items())
@@ -76,7 +67,7 @@ def overfit(steps: int, batch_size: int, lr: float, overrides: list[str], every:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         optimizer.step()
         schedule.step()
-    init_errors = relative_errors(batch["T_init"], batch, objects)
+    init_errors = relative_errors(batch["T_init"], batch, objs)
     first, last = history[0][0], history[-1][0]
     result = {"loss_first": first, "loss_last": last, "loss_drop": 1 - last / first,
               "init_errors": init_errors, "final_errors": history[-1][1], "seconds": time.time() - start}

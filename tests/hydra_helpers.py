@@ -34,7 +34,7 @@ TINY = [
     "data.patch_size=64",
     "data.objects.num_points=128",
     "model.crop_size=32",
-    "model.corr_levels=2",
+    "model.field.corr_levels=2",
 ]
 
 

@@ -6,8 +6,7 @@ import torch
 from rnnpose.data_modules.bop import BopDataModule, BopRefinementDataset
 from rnnpose.geometry.perturb import PAPER_ROBUST
 from rnnpose.metrics import PoseErrorMetric
-from rnnpose.models import RNNPose
-from rnnpose.render.pyrender_backend import PyrenderRenderer
+from rnnpose.refiner import Refiner
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +18,8 @@ def coarse(lmo_sample):
 def test_initial_poses_through_the_data_path_give_the_reference_figures(coarse):
     metric = PoseErrorMetric.from_registry(coarse.objects)
     for batch in coarse.test_dataloader():
-        metric.update(batch["obj_index"], batch["T_init"].double(), batch["T_gt"].double(), valid=batch["has_init"])
+        metric.update(coarse.objects.batch(batch["obj_index"]), batch["T_init"].double(), batch["T_gt"].double(),
+                      valid=batch["has_init"])
     mean = metric.compute()["mean"]
     figures = [round(mean[k], 2) for k in ("add_s_0.02d", "add_s_0.05d", "add_s_0.1d")]
     assert figures == [3.16, 14.92, 39.45]  # every annotated instance, missing estimates wrong
@@ -64,13 +64,12 @@ def test_wrong_folders_fail_clearly(lmo_sample, tmp_path):
 def test_oracle_on_real_frames(coarse):
     """With the true field, every estimate within reach converges; estimates that are off by more
     than the object's distance stay where they are, reported as failed."""
-    oracle = RNNPose(image_encoder=None, update_block=None, flow_source="oracle", crop_size=128)
-    renderer = PyrenderRenderer()
+    oracle = Refiner.oracle(crop_size=128).use_objects(coarse.objects)
     metric = PoseErrorMetric.from_registry(coarse.objects)
     for batch in coarse.test_dataloader():
-        objs = [coarse.objects[int(i)] for i in batch["obj_index"]]
-        out = oracle(batch["image"], batch["K"], batch["T_init"], objs, renderer, T_gt=batch["T_gt"])
-        metric.update(batch["obj_index"], out.T_final.matrix().double(), batch["T_gt"].double(), valid=batch["has_init"])
+        out = oracle.refine_patches(batch["image"], batch["K"], batch["T_init"], batch["obj_index"], T_gt=batch["T_gt"])
+        metric.update(coarse.objects.batch(batch["obj_index"]), out.T_m2c.double(), batch["T_gt"].double(),
+                      valid=batch["has_init"] & ~out.failed)
     result = metric.compute()
     assert result["mean"]["add_s_0.02d"] > 75
     assert result["per_object"]["obj_000009"]["add_s_0.02d"] == 100.0

@@ -19,8 +19,8 @@ from rnnpose.geometry.perturb import PoseNoise
 from rnnpose.hydra_utils import instantiate_datamodule, instantiate_dict, plain
 from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
 from rnnpose.losses import RNNPoseLoss
+from rnnpose.models import ContextMode, DISField, OracleField, RecurrentField, RefinementLoop
 from rnnpose.models.encoder import ContextEncoder2D
-from rnnpose.models.rnnpose import ContextMode, FlowSource, RNNPose
 
 ABLATIONS = ["full", "no_rect", "2d_context", "no_3d_context", "no_sim_score", "no_lma", "no_corr_loss"]
 QUICK = ["+experiment=quickstart", *TINY]
@@ -55,7 +55,8 @@ def test_defaults_are_the_paper_settings(tmp_path):
     with composed("train", [], tmp_path) as cfg:
         choices = OmegaConf.to_container(cfg)  # resolves nothing, checks the tree
         assert "experiment" not in choices
-        assert cfg.model.hidden_dim == 128 and cfg.model.num_cycles == 3 and cfg.model.num_iterations == 4
+        assert cfg.model.field.update_block.hidden_dim == 128 and cfg.model.num_cycles == 3
+        assert cfg.model.num_iterations == 4 and cfg.model.field._target_.endswith("RecurrentField")
         assert cfg.model.crop_size == 240 and cfg.data.patch_size == 320
         assert (cfg.loss.w_ma, cfg.loss.w_corr, cfg.loss.w_desc) == (1.0, 0.5, 1.0)
         assert cfg.module.optimizer.lr == 1e-4 and cfg.trainer.gradient_clip_val == 10.0
@@ -73,17 +74,19 @@ def test_defaults_are_the_paper_settings(tmp_path):
 @pytest.mark.parametrize("model", ["rnnpose", "rnnpose_small"])
 def test_ablation_instantiates_for_both_model_sizes(ablation, model, tmp_path):
     with composed("train", [f"model={model}", f"ablation={ablation}"], tmp_path) as cfg:
-        net, loss, module = _network_and_module(cfg)
-    assert isinstance(net, RNNPose) and isinstance(loss, RNNPoseLoss) and isinstance(module, RNNPoseModule)
-    assert net.rectify == (ablation != "no_rect")
+        loop, loss, module = _network_and_module(cfg)
+    assert isinstance(loop, RefinementLoop) and isinstance(loss, RNNPoseLoss) and isinstance(module, RNNPoseModule)
+    net = loop.field
+    assert isinstance(net, RecurrentField) and net.rectify == (ablation != "no_rect")
     modes = {"2d_context": ContextMode.TWO_D, "no_3d_context": ContextMode.NONE}
     expected_mode = modes.get(ablation, ContextMode.THREE_D)
     assert net.context_mode is expected_mode
     if ablation == "2d_context":
         assert isinstance(net.context_encoder, ContextEncoder2D)
-        assert net.context_encoder.hidden_dim == net.hidden_dim and net.context_encoder.context_dim == net.context_dim
+        assert net.context_encoder.hidden_dim == net.hidden_dim
+        assert net.context_encoder.context_dim == net.update_block.context_dim
     if ablation == "no_3d_context":
-        assert net.context_encoder is None and net.context_dim == 0 and net.update_block.context_dim == 0
+        assert net.context_encoder is None and net.update_block.context_dim == 0
     assert net.similarity.disabled == (ablation == "no_sim_score")
     assert (net.descriptor_3d is None) == (ablation == "no_sim_score")
     assert loss.w_desc == (0.0 if ablation == "no_sim_score" else 1.0)
@@ -97,11 +100,11 @@ def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_pa
     with composed("train", [f"+experiment={selection}", *TINY], tmp_path) as cfg:
         net, _, module = _network_and_module(cfg)
         trainer = instantiate(cfg.trainer, callbacks=instantiate_dict(cfg.callbacks), logger=False)
-    assert cfg.model.hidden_dim == 64  # the small network
+    assert cfg.model.field.update_block.hidden_dim == 64  # the small network
     assert isinstance(trainer, L.Trainer) and trainer.max_steps == 2
     if experiment.startswith("ablation_"):
         with composed("train", [f"ablation={experiment.removeprefix('ablation_')}"], tmp_path) as direct:
-            assert direct.model.rectify == cfg.model.rectify and direct.loss == cfg.loss
+            assert direct.model.field.rectify == cfg.model.field.rectify and direct.loss == cfg.loss
 
 
 SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"}
@@ -165,16 +168,16 @@ def test_evaluate_refiner_option_composes(refiner, tmp_path):
     with composed("evaluate", [f"refiner={refiner}"], tmp_path) as cfg:
         assert cfg.refiner.name == refiner
         if refiner in ("oracle", "classical"):
-            net = instantiate(cfg.model)
-            assert net.flow_source is FlowSource(refiner)
-            assert sum(p.numel() for p in net.parameters()) <= 1  # no learned parts (a disabled sigma)
+            loop = instantiate(cfg.model)
+            assert isinstance(loop.field, {"oracle": OracleField, "classical": DISField}[refiner])
+            assert sum(p.numel() for p in loop.parameters()) == 0  # no learned parts
 
 
 def test_module_hparams_are_plain_containers(tmp_path):
     with composed("train", QUICK, tmp_path) as cfg:
         _, _, module = _network_and_module(cfg)
     config = module.hparams["config"]
-    assert type(config) is dict and config["model"]["_target_"] == "rnnpose.models.rnnpose.RNNPose"
+    assert type(config) is dict and config["model"]["_target_"] == "rnnpose.models.loop.RefinementLoop"
 
     def plain_only(value) -> bool:
         if isinstance(value, dict):

@@ -105,9 +105,9 @@ def test_damped_step_solves_and_falls_back():
 def test_recovers_exact_pose(damping):
     """Exact field, rotations up to 45 deg and t_z up to 15 cm at 1 m: error < 1e-6 in STEPS steps."""
     X, T_gt, target, cam = _problem(8, 100)
-    T, failed = solve(target, X, torch.ones(8, 100, dtype=F64), cam, num_steps=STEPS[damping.mode], damping=damping)
+    T, info = solve(target, X, torch.ones(8, 100, dtype=F64), cam, num_steps=STEPS[damping.mode], damping=damping)
     rot, dist = _errors(T, T_gt)
-    assert not failed.any() and rot < TOL and dist < TOL, (rot, dist)
+    assert not info.failed.any() and rot < TOL and dist < TOL, (rot, dist)
 
 
 @pytest.mark.parametrize("damping", MODES, ids=lambda d: d.mode.value)
@@ -119,13 +119,13 @@ def test_outliers_with_zero_weight(damping):
     out = torch.rand(B, N, generator=g).argsort(-1) < int(0.3 * N)  # exactly 30% per sample
     noisy = torch.where(out[..., None], torch.rand(B, N, 2, generator=g, dtype=F64) * 640, target)
     steps = STEPS[damping.mode]
-    T, failed = solve(noisy, X, (~out).to(F64), cam, num_steps=steps, damping=damping)
+    T, info = solve(noisy, X, (~out).to(F64), cam, num_steps=steps, damping=damping)
     rot, dist = _errors(T, T_gt)
-    assert not failed.any() and rot < TOL and dist < TOL, (rot, dist)
+    assert not info.failed.any() and rot < TOL and dist < TOL, (rot, dist)
     masked = torch.where(out[..., None], float("nan"), target)
-    T2, failed = solve(masked, X, torch.ones(B, N, dtype=F64), cam, num_steps=steps, damping=damping, mask=~out)
+    T2, info = solve(masked, X, torch.ones(B, N, dtype=F64), cam, num_steps=steps, damping=damping, mask=~out)
     rot, dist = _errors(T2, T_gt)
-    assert not failed.any() and rot < TOL and dist < TOL, (rot, dist)
+    assert not info.failed.any() and rot < TOL and dist < TOL, (rot, dist)
 
 
 def test_noisy_field_matches_scipy():
@@ -135,8 +135,8 @@ def test_noisy_field_matches_scipy():
     g = torch.Generator().manual_seed(5)
     target = target + torch.randn(B, N, 2, generator=g, dtype=F64) * 1.0
     w = torch.rand(B, N, generator=g, dtype=F64) * 0.8 + 0.2
-    T, failed = solve(target, X, w, cam, num_steps=STEPS[DampingMode.ADAPTIVE])
-    assert not failed.any()
+    T, info = solve(target, X, w, cam, num_steps=STEPS[DampingMode.ADAPTIVE])
+    assert not info.failed.any()
     for b in range(B):
         sw, K = w[b].sqrt()[:, None], cam.K[b]
 
@@ -174,8 +174,8 @@ def test_failed_samples_keep_their_pose():
     for damping in MODES:
         weights = w * torch.tensor([1.0, 0.0, 1.0, 1.0], dtype=F64)[:, None]
         tgt = torch.where(nan, float("nan"), target)
-        T, failed = solve(tgt, X, weights, cam, T_init, num_steps=10, damping=damping, mask=mask)
-        assert failed.tolist() == [False, True, True, True]
+        T, info = solve(tgt, X, weights, cam, T_init, num_steps=10, damping=damping, mask=mask)
+        assert info.failed.tolist() == [False, True, True, True]
         assert torch.isfinite(T.data).all()
         assert torch.equal(T.data[1:], T_init.data[1:])
         rot, dist = _errors(T[0], T_gt[0])
@@ -186,8 +186,8 @@ def test_failed_samples_keep_their_pose():
 
 def test_dtype_and_unbatched_camera():
     X, T_gt, target, cam = _problem(2, 40, seed=7, dtype=torch.float32)
-    T, failed = solve(target, X, torch.ones(2, 40), cam[0], num_steps=15)
-    assert T.dtype == torch.float32 and T.shape == (2,) and not failed.any()
+    T, info = solve(target, X, torch.ones(2, 40), cam[0], num_steps=15)
+    assert T.dtype == torch.float32 and T.shape == (2,) and not info.failed.any()
     rot, dist = _errors(T, T_gt)
     assert rot < 1e-3 and dist < 1e-3
 

@@ -20,6 +20,7 @@ from rnnpose.metrics import (
     rotation_error_deg,
     translation_error_cm,
 )
+from rnnpose.objects import ObjectModel, ObjectRegistry
 from rnnpose.objects.symmetry import rotation_about_axis
 
 GEN = torch.Generator().manual_seed(0)
@@ -179,11 +180,23 @@ def assert_results_close(a, b):
     assert a["mean"] == pytest.approx(b["mean"], nan_ok=True)
 
 
+def registry(names, eval_points, diameters, symmetric, symmetries=None) -> ObjectRegistry:
+    """Objects that only the metrics read (no meshes): 64 surface points each, their own eval points."""
+    symmetries = symmetries or [None] * len(names)
+    return ObjectRegistry(ObjectModel(n, None, p[:64], d, s, sym, p)
+                          for n, p, d, s, sym in zip(names, eval_points, diameters, symmetric, symmetries))
+
+
 @pytest.fixture
 def objects():
     names = ["box", "eggbox"]
     pts = [points(120), half_turn_symmetric_points(80)]
     return dict(names=names, eval_points=pts, diameters=[0.1, 0.15], symmetric=[False, True])
+
+
+def metric_of(objects) -> tuple[PoseErrorMetric, ObjectRegistry]:
+    reg = registry(**objects)
+    return PoseErrorMetric.from_registry(reg), reg
 
 
 def batch(B, seed):
@@ -198,9 +211,9 @@ def batch(B, seed):
 
 
 def test_metric_matches_the_functions(objects):
-    metric = PoseErrorMetric(**objects)
+    metric, reg = metric_of(objects)
     obj, T_pred, T_gt, K, valid = batch(40, seed=1)
-    metric.update(obj, T_pred.float(), T_gt.float(), K=K, valid=valid)
+    metric.update(reg.batch(obj), T_pred.float(), T_gt.float(), K=K, valid=valid)
     result = metric.compute()
     assert set(result["per_object"]) == {"box", "eggbox"}
     for o, name in enumerate(objects["names"]):
@@ -219,10 +232,10 @@ def test_metric_matches_the_functions(objects):
 
 
 def test_perfect_and_missing_estimates(objects):
-    metric = PoseErrorMetric(**objects)
+    metric, reg = metric_of(objects)
     T = random_poses(6)
     obj = torch.tensor([0, 0, 0, 1, 1, 1])
-    metric.update(obj, T, T, valid=torch.tensor([True, True, False, True, True, True]))
+    metric.update(reg.batch(obj), T, T, valid=torch.tensor([True, True, False, True, True, True]))
     result = metric.compute()
     box, egg = result["per_object"]["box"], result["per_object"]["eggbox"]
     assert box["add_s_0.02d"] == pytest.approx(200 / 3) and egg["add_s_0.02d"] == 100.0
@@ -232,16 +245,16 @@ def test_perfect_and_missing_estimates(objects):
 
 
 def test_unseen_objects_are_left_out_and_empty_metric_is_empty(objects):
-    metric = PoseErrorMetric(**objects)
+    metric, reg = metric_of(objects)
     with pytest.warns(UserWarning, match="before the ``update``"):
         assert metric.compute() == {"per_object": {}, "mean": {}}
     T = random_poses(2)
-    metric.update(torch.tensor([1, 1]), T, T)
+    metric.update(reg.batch([1, 1]), T, T)
     assert list(metric.compute()["per_object"]) == ["eggbox"]
 
 
 def test_states_are_cat_reduced_lists(objects):
-    metric = PoseErrorMetric(**objects)
+    metric, _ = metric_of(objects)
     for name in PoseErrorMetric._STATES:
         assert metric._defaults[name] == []
         assert metric._reductions[name].__name__ == "dim_zero_cat"
@@ -250,11 +263,12 @@ def test_states_are_cat_reduced_lists(objects):
 def test_two_rank_merge_equals_one_metric_over_all_data(objects):
     """What DDP sync does with cat-reduced list states: concatenate the ranks' lists."""
     data = [batch(16, seed=s) for s in range(4)]
-    single, rank0, rank1 = (PoseErrorMetric(**objects) for _ in range(3))
+    reg = registry(**objects)
+    single, rank0, rank1 = (PoseErrorMetric.from_registry(reg) for _ in range(3))
     for i, (obj, T_pred, T_gt, K, valid) in enumerate(data):
-        single.update(obj, T_pred, T_gt, K=K, valid=valid)
-        (rank0 if i % 2 == 0 else rank1).update(obj, T_pred, T_gt, K=K, valid=valid)
-    synced = PoseErrorMetric(**objects)  # the state after all_gather + dim_zero_cat
+        single.update(reg.batch(obj), T_pred, T_gt, K=K, valid=valid)
+        (rank0 if i % 2 == 0 else rank1).update(reg.batch(obj), T_pred, T_gt, K=K, valid=valid)
+    synced = PoseErrorMetric.from_registry(reg)  # the state after all_gather + dim_zero_cat
     for name in PoseErrorMetric._STATES:
         setattr(synced, name, [torch.cat(getattr(rank0, name)), torch.cat(getattr(rank1, name))])
     synced._update_count = 1
@@ -268,10 +282,10 @@ def _ddp_worker(rank, init_file, objects, data, out):
     import torch.distributed as dist
 
     dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=2)
-    metric = PoseErrorMetric(**objects)
+    metric, reg = metric_of(objects)
     for i, (obj, T_pred, T_gt, K, valid) in enumerate(data):
         if i % 2 == rank:
-            metric.update(obj, T_pred, T_gt, K=K, valid=valid)
+            metric.update(reg.batch(obj), T_pred, T_gt, K=K, valid=valid)
     result = metric.compute()  # torchmetrics gathers the list states across both ranks here
     if rank == 0:
         torch.save(result, out)
@@ -283,25 +297,18 @@ def test_real_two_process_ddp_sync(objects, tmp_path):
     import torch.multiprocessing as mp
 
     data = [batch(8 + 3 * s, seed=s) for s in range(4)]  # uneven sizes per rank
-    single = PoseErrorMetric(**objects)
+    single, reg = metric_of(objects)
     for obj, T_pred, T_gt, K, valid in data:
-        single.update(obj, T_pred, T_gt, K=K, valid=valid)
+        single.update(reg.batch(obj), T_pred, T_gt, K=K, valid=valid)
     out = tmp_path / "result.pt"
     mp.spawn(_ddp_worker, args=(str(tmp_path / "init"), objects, data, str(out)), nprocs=2, join=True)
     assert_results_close(torch.load(out, weights_only=False), single.compute())
 
 
 def test_from_registry_and_table(objects):
-    class Registry:  # the attributes PoseErrorMetric.from_registry reads
-        names = objects["names"]
-        eval_points = objects["eval_points"]
-        diameters = torch.tensor(objects["diameters"])
-        symmetric = torch.tensor(objects["symmetric"])
-        symmetries = [None, None]
-
-    metric = PoseErrorMetric.from_registry(Registry())
+    metric, reg = metric_of(objects)
     obj, T_pred, T_gt, K, valid = batch(10, seed=3)
-    metric.update(obj, T_pred, T_gt, K=K, valid=valid)
+    metric.update(reg.batch(obj), T_pred, T_gt, K=K, valid=valid)
     table = format_table(metric.compute())
     lines = table.splitlines()
     assert lines[0].split("|")[0].strip() == "object" and "add_s_0.1d" in lines[0] and "count" in lines[0]
@@ -316,9 +323,9 @@ def test_rotation_and_translation_errors_are_to_the_nearest_symmetric_twin(objec
     small = random_poses(4, scale_deg=2.0, scale_t=0.0, depth=0.0)  # <= 2 deg about the model origin
     T_pred = T_gt @ half_turn @ small  # the twin of T_gt, slightly off
     obj = torch.tensor([1, 1, 0, 0])
-    aware, blind = PoseErrorMetric(**sym), PoseErrorMetric(**objects)
-    aware.update(obj, T_pred, T_gt)
-    blind.update(obj, T_pred, T_gt)
+    (aware, aware_reg), (blind, blind_reg) = metric_of(sym), metric_of(objects)
+    aware.update(aware_reg.batch(obj), T_pred, T_gt)
+    blind.update(blind_reg.batch(obj), T_pred, T_gt)
     egg_aware, egg_blind = aware.compute()["per_object"]["eggbox"], blind.compute()["per_object"]["eggbox"]
     twin_err = rotation_error_deg(T_pred[:2], T_gt[:2] @ half_turn)
     assert egg_aware["rot_err_deg_median"] == pytest.approx(median(twin_err)) and egg_aware["rot_err_deg_median"] < 2.0
@@ -326,13 +333,11 @@ def test_rotation_and_translation_errors_are_to_the_nearest_symmetric_twin(objec
     assert egg_aware["acc_5deg_5cm"] == 100.0 and egg_blind["acc_5deg_5cm"] == 0.0
     # an object without symmetries keeps the plain errors, whatever its neighbours have
     assert aware.compute()["per_object"]["box"] == pytest.approx(blind.compute()["per_object"]["box"], nan_ok=True)
-    with pytest.raises(ValueError, match="symmetries"):
-        PoseErrorMetric(**dict(objects, symmetries=[None]))
     with pytest.raises(ValueError, match="eggbox.*4 x 4"):
-        PoseErrorMetric(**dict(objects, symmetries=[None, torch.eye(3)]))
+        registry(**dict(objects, symmetries=[None, torch.eye(3)]))
 
 
 def test_update_checks_shapes(objects):
-    metric = PoseErrorMetric(**objects)
+    metric, reg = metric_of(objects)
     with pytest.raises(ValueError, match="B x 4 x 4"):
-        metric.update(torch.tensor([0]), torch.eye(4), torch.eye(4))
+        metric.update(reg.batch([0]), torch.eye(4), torch.eye(4))

@@ -79,7 +79,7 @@ def test_add_s_accuracy_matches_the_independent_figures(lmo, csv_name):
     metric = PoseErrorMetric.from_registry(lmo["registry"])
     K = torch.from_numpy(np.stack([lmo["K"][im] for _, im, _ in pairs.keys]))
     T_pred, T_gt, valid = (torch.from_numpy(a) for a in (pairs.T_pred, pairs.T_gt, pairs.valid))
-    metric.update(obj_index, T_pred, T_gt, K=K, valid=valid)
+    metric.update(lmo["registry"].batch(obj_index), T_pred, T_gt, K=K, valid=valid)
     result = metric.compute()
     print(f"\n{csv_name}, every annotated instance\n{format_table(result)}")
     measured = [round(result["mean"][f"add_s_{k}d"], 2) for k in ("0.02", "0.05", "0.1")]

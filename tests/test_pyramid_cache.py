@@ -7,8 +7,9 @@ from hydra.utils import instantiate
 
 import rnnpose.conf  # noqa: F401  (registers the config resolvers)
 from rnnpose.models.kpconv_unet import ObjectPointNet
-from rnnpose.models.pyramid_cache import PyramidCache, points_digest
-from rnnpose.objects import builtin_objects
+from rnnpose.models.pyramid_cache import PyramidCache
+from rnnpose.objects import ObjectModel, builtin_objects
+from rnnpose.objects.batch import ObjectBatch
 
 
 @pytest.fixture(scope="module")
@@ -16,9 +17,8 @@ def objects():
     return builtin_objects(num_points=256)
 
 
-def batch_of(objects, names):
-    objs = [objects.get(n) for n in names]
-    return objs, torch.stack([o.points for o in objs]), torch.tensor([o.diameter for o in objs])
+def batch_of(objects, names, dtype=torch.float32):
+    return objects.batch([objects.index(n) for n in names]).to(dtype=dtype)
 
 
 def assert_pyramids_equal(a, b):
@@ -29,27 +29,28 @@ def assert_pyramids_equal(a, b):
 
 def test_cached_batch_equals_the_batch_pyramid(objects):
     net = ObjectPointNet(out_dim=4, widths=(8, 16, 16), first_radius=0.1, max_neighbors=16, subsampling="prefix")
-    objs, points, diameter = batch_of(objects, ["mug", "can", "mug", "eggbox"])
+    objs = batch_of(objects, ["mug", "can", "mug", "eggbox"])
     cache = PyramidCache()
-    cached = cache.batch(net, [o.points for o in objs], [o.diameter for o in objs], points.device, points.dtype)
+    cached = cache.batch(net, objs)
     assert len(cache) == 3  # one per distinct object
-    assert_pyramids_equal(cached, net.build_object_pyramid(points, diameter))
-    assert torch.equal(net(points, diameter=diameter, pyramid=cached), net(points, diameter=diameter))
+    assert_pyramids_equal(cached, net.build_object_pyramid(objs.points, objs.diameters))
+    assert torch.equal(net(objs.points, diameter=objs.diameters, pyramid=cached),
+                       net(objs.points, diameter=objs.diameters))
 
 
 def test_objects_are_built_once_and_told_apart_by_their_points(objects, monkeypatch):
     net = ObjectPointNet(out_dim=4, widths=(8, 16), first_radius=0.1, max_neighbors=16)
     cache = PyramidCache()
     mug = objects.get("mug")
-    cache.batch(net, [mug.points], [mug.diameter], torch.device("cpu"), torch.float32)
+    cache.batch(net, ObjectBatch.of([mug]))
     monkeypatch.setattr(net, "build_pyramid", lambda *a: pytest.fail("a cached object was rebuilt"))
-    cache.batch(net, [mug.points, mug.points], [mug.diameter] * 2, torch.device("cpu"), torch.float32)
+    cache.batch(net, ObjectBatch.of([mug, mug]))
     monkeypatch.undo()
-    moved = mug.points + torch.tensor([0.0, 0.0, 1e-3])  # same name and size, other geometry
-    cache.batch(net, [moved], [mug.diameter], torch.device("cpu"), torch.float32)
-    cache.batch(net, [mug.points], [mug.diameter], torch.device("cpu"), torch.float64)
+    moved = ObjectModel(mug.name, mug.mesh, mug.points + torch.tensor([0.0, 0.0, 1e-3]), mug.diameter, False)
+    cache.batch(net, ObjectBatch.of([moved]))  # same name and size, other geometry
+    cache.batch(net, ObjectBatch.of([mug]).to(dtype=torch.float64))
     other = ObjectPointNet(out_dim=4, widths=(8, 16), first_radius=0.2, max_neighbors=16)  # other radii
-    cache.batch(other, [mug.points], [mug.diameter], torch.device("cpu"), torch.float32)
+    cache.batch(other, ObjectBatch.of([mug]))
     assert len(cache) == 4
 
 
@@ -57,29 +58,21 @@ def test_least_recently_used_pyramids_are_dropped(objects):
     net = ObjectPointNet(out_dim=4, widths=(8,), first_radius=0.1, max_neighbors=8)
     cache = PyramidCache(max_items=2)
     for name in ["mug", "can", "mug", "duck"]:
-        o = objects.get(name)
-        cache.batch(net, [o.points], [o.diameter], torch.device("cpu"), torch.float32)
+        cache.batch(net, batch_of(objects, [name]))
     keys = [key[1] for key in cache._items]
-    assert keys == [points_digest(objects.get(n).points, objects.get(n).diameter) for n in ["mug", "duck"]]
-
-
-def test_points_off_the_host_are_not_keyed():
-    assert points_digest(torch.empty(8, 3, device="meta"), 0.1) is None
-    net = ObjectPointNet(out_dim=4, widths=(8,), first_radius=0.1, max_neighbors=8)
-    assert PyramidCache().batch(net, [torch.empty(8, 3, device="meta")], [0.1], torch.device("cpu"),
-                                torch.float32) is None
+    assert keys == [batch_of(objects, [n]).keys[0] for n in ["mug", "duck"]]
 
 
 def test_network_features_are_unchanged_by_the_cache(objects):
     with initialize_config_module("rnnpose.conf", version_base="1.3"):
         model = instantiate(compose(config_name=None, overrides=["+model=rnnpose_small"]).model).eval()
-    objs, points, diameter = batch_of(objects, ["drill", "bracket", "drill"])
+    objs = batch_of(objects, ["drill", "bracket", "drill"])
+    field = model.field
     with torch.no_grad():
-        direct = model.encode_objects(points, diameter)
-        cached = model.encode_objects(points, diameter, objs)
-        again = model.encode_objects(points, diameter, objs)
-    assert len(model.pyramids) == 2  # context and descriptor U-Nets share settings: one entry per object
-    for a, b, c in [(direct.context, cached.context, again.context),
-                    (direct.descriptors, cached.descriptors, again.descriptors)]:
+        direct = [net(objs.points, diameter=objs.diameters) for net in (field.context_encoder, field.descriptor_3d)]
+        cached = field.encode_objects(objs)
+        again = field.encode_objects(objs)
+    assert len(field.pyramids) == 2  # context and descriptor U-Nets share settings: one entry per object
+    for a, b, c in [(direct[0], cached.context, again.context), (direct[1], cached.descriptors, again.descriptors)]:
         assert torch.equal(a, b) and torch.equal(b, c)
     assert not any(k.startswith("pyramids") for k in model.state_dict())  # not saved with the weights

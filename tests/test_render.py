@@ -69,7 +69,7 @@ def torus() -> ObjectModel:
 @pytest.fixture(scope="module")
 def lmo_objects(lmo_sample) -> dict[str, ObjectModel]:
     """Decimated LM-O models (ape, driller), metres."""
-    return {name: make_object(name, load_mesh(lmo_sample / "models_eval" / f"{name}.ply", scale=0.001))
+    return {name: make_object(name, load_mesh(lmo_sample / "models_eval" / f"{name}.ply", units="mm"))
             for name in ("obj_000001", "obj_000008")}
 
 

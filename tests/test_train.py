@@ -35,10 +35,11 @@ def test_experiment_trains_two_steps(experiment, tmp_path):
     steps = [r for r in rows if r.get("train/loss_step")]
     assert len(steps) == 2 and all(math.isfinite(float(r["train/loss_step"])) for r in steps)
     for term in ("loss_ma", "loss_corr", "loss_desc"):
-        assert f"train/{term}_step" in header and f"val/{term}" in header
-    assert "val/add_s_0.1d" in header and "eval/add_s_0.1d" in header
+        assert f"train/{term}_step" in header
+    assert "eval/add_s_0.1d" in header and not any(h.startswith("val/") for h in header)  # one evaluation path
     assert (tmp_path / "checkpoints" / "last.ckpt").is_file() and (tmp_path / "checkpoints" / "best.ckpt").is_file()
-    assert list((tmp_path / "images").glob("val_overlays_*.png"))
+    assert list((tmp_path / "images").glob("eval_refinements_*.png")) and (tmp_path / "curves.png").is_file()
+    assert record["weights"] == {"checkpoint": "last", "step": 2}
 
 
 def test_checkpoint_loads_weights_only_resumes_and_evaluates(tmp_path):
@@ -47,7 +48,8 @@ def test_checkpoint_loads_weights_only_resumes_and_evaluates(tmp_path):
     checkpoint = load_checkpoint(first / "checkpoints" / "last.ckpt")  # weights_only=True
     assert checkpoint["global_step"] == 2
     config = checkpoint_config(checkpoint)
-    assert config["model"]["hidden_dim"] == 64 and config["loss"]["w_corr"] == 0.5
+    assert config["model"]["field"]["update_block"]["hidden_dim"] == 64 and config["loss"]["w_corr"] == 0.5
+    assert checkpoint["rnnpose_format"] == 2
 
     resumed = tmp_path / "resumed"
     _train(resumed, "trainer.max_steps=4", f"ckpt_path={first / 'checkpoints' / 'last.ckpt'}")
@@ -120,7 +122,7 @@ def test_cli_quickstart_prints_the_table(tmp_path):
     result = run_cli("rnnpose.train", ["+experiment=quickstart", *TINY, f"paths.log_dir={tmp_path}"], tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     output = result.stdout + result.stderr
-    assert "evaluation of the trained network on the test split" in output and "add_s_0.1d" in output
+    assert "evaluation of the last weights (step 2) on the test split" in output and "add_s_0.1d" in output
     (metrics,) = tmp_path.glob("quickstart/runs/*/metrics.json")
     assert json.loads(metrics.read_text())["refiner"] == "learned"
 
@@ -146,7 +148,7 @@ def test_cli_ddp_cpu_two_processes(tmp_path):
     assert "GLOBAL_RANK: 1, MEMBER: 2/2" in output
     (run_dir,) = tmp_path.glob("quickstart/runs/*")
     assert torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 2
-    assert (run_dir / "metrics.json").is_file() and (run_dir / "checkpoints" / "eval_epoch000.json").is_file()
+    assert (run_dir / "metrics.json").is_file() and (run_dir / "checkpoints" / "eval_step000002.json").is_file()
 
 
 def test_cli_multirun_with_ddp_cpu(tmp_path):

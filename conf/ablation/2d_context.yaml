@@ -5,10 +5,11 @@ defaults:
   - _self_
 
 model:
-  context_mode: 2d
-  context_encoder:
-    _target_: rnnpose.models.encoder.ContextEncoder2D
-    hidden_dim: ${..hidden_dim}
-    context_dim: ${..context_dim}
-    channels: ${..image_encoder.channels}
-    norm: batch                    # RAFT's context network uses batch norm
+  field:
+    context_mode: 2d
+    context_encoder:
+      _target_: rnnpose.models.encoder.ContextEncoder2D
+      hidden_dim: ${..update_block.hidden_dim}
+      context_dim: ${..update_block.context_dim}
+      channels: ${..image_encoder.channels}
+      norm: batch                  # RAFT's context network uses batch norm

@@ -1,9 +1,10 @@
-# Real Occlusion-LINEMOD frames in BOP format: the 20-frame sample beside the repository
-# (../shared/data/lmo_sample, or $RNNPOSE_LMO_SAMPLE), or any BOP dataset folder with data.root=...
+# Real Occlusion-LINEMOD frames in BOP format: the 20-frame sample in paths.data_dir (by default
+# ../shared/data beside the repository; $RNNPOSE_LMO_SAMPLE names the folder itself), or any BOP
+# dataset folder with data.root=...
 # Initial poses from a BOP results CSV (data.init_poses=...), or, with data.init_poses=null,
 # the ground truth disturbed with the eval noise (perturb@data.eval_noise, default paper_robust).
 _target_: rnnpose.data_modules.bop.BopDataModule
-root: ${oc.env:RNNPOSE_LMO_SAMPLE,../shared/data/lmo_sample}   # relative to the working directory
+root: ${oc.env:RNNPOSE_LMO_SAMPLE,${paths.data_dir}/lmo_sample}
 split: test
 models_dir: models
 eval_models_dir: models_eval

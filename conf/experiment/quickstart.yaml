@@ -16,7 +16,6 @@ model:
 module:
   optimizer:
     lr: 5.0e-4                     # a short run needs a larger step than the paper's 1e-4
-  num_images: 4
 
 trainer:
   max_epochs: 20                   # 400 samples / batch 4 = 100 steps per epoch, like max_steps
@@ -27,4 +26,4 @@ trainer:
 
 callbacks:
   evaluation:
-    every_n_epochs: 2
+    every_n_train_steps: 100

@@ -1,50 +1,16 @@
-# The paper's network (Sec. 4.1 and its public code): RAFT basic encoder 64-96-128 -> 256 at
-# 1/8, all-pairs correlation with 4 levels and radius 4, separable ConvGRU with hidden 128, a KPConv 3D context
-# of 256 channels (128 hidden + 128 input), 32-d 3D and 2D descriptors, 3 cycles x 4 iterations,
-# 240 x 240 zoom-in crops.
-_target_: rnnpose.models.rnnpose.RNNPose
-hidden_dim: 128
-context_dim: 128
-corr_levels: 4
-corr_radius: 4
+# The paper's network (Sec. 4.1 and its public code): the refinement loop with 3 cycles x 4
+# iterations on 240 x 240 zoom-in crops and the LM on every pixel, around the recurrent field
+# estimator (model/field/recurrent.yaml).
+defaults:
+  - field: recurrent
+  - _self_
+
+_target_: rnnpose.models.loop.RefinementLoop
 num_cycles: 3
 num_iterations: 4
 crop_size: 240
 crop_padding: 0.15
-rectify: true
 lm_steps: 2
 lm_damping: 100.0
 solver_stride: 1
-flow_source: learned
-context_mode: 3d
-image_encoder:
-  _target_: rnnpose.models.encoder.BasicEncoder
-  channels: [64, 96, 128]
-  output_dim: 256
-  norm: instance
-update_block:
-  _target_: rnnpose.models.update.UpdateBlock
-  corr_channels: ${corr_channels:${..corr_levels},${..corr_radius}}
-  hidden_dim: ${..hidden_dim}
-  context_dim: ${..context_dim}
-context_encoder:
-  _target_: rnnpose.models.context3d.Context3DEncoder
-  out_dim: ${sum:${..hidden_dim},${..context_dim}}
-  scale: 0.1
-  widths: [128, 256, 512, 1024]
-  subsampling: prefix  # object points come in farthest-point order
-descriptor_3d:
-  _target_: rnnpose.models.descriptors.Descriptor3D
-  out_dim: 32
-  widths: [128, 256, 512, 1024]
-  subsampling: prefix
-descriptor_2d:
-  _target_: rnnpose.models.descriptors.Descriptor2D
-  out_dim: 32
-  widths: [64, 64, 128, 128]
-  decoder_width: 128
-  head_width: 256
-similarity:
-  _target_: rnnpose.models.descriptors.SimilarityScore
-  init_sigma: 1.0
-  disabled: false
+gradient_mode: per_iteration      # each LM starts from the previous estimate, detached (the paper's code)

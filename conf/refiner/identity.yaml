@@ -1,2 +1,4 @@
+# @package _global_
 # The initial pose, unchanged: the floor every refiner must beat.
-name: identity
+refiner:
+  name: identity

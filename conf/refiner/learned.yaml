@@ -1,2 +1,5 @@
-# A trained RNNPose: ckpt_path=PATH (its network config is read from the checkpoint).
-name: learned
+# @package _global_
+# A trained RNNPose: ckpt_path=PATH (its network and patch settings are read from the checkpoint).
+refiner:
+  name: learned
+ckpt_path: ???

@@ -1,8 +1,9 @@
 """Reading RNNPose checkpoints: plain containers only (`torch.load(weights_only=True)`).
 
 A Lightning checkpoint of `RNNPoseModule` holds the network weights under `state_dict`
-(prefix `net.`) and the run's composed configuration, as a plain dict, under
-`hyper_parameters["config"]`; `rnnpose.evaluate` rebuilds the network from that configuration.
+(prefix `net.`), the run's composed configuration, as a plain dict, under
+`hyper_parameters["config"]` (`rnnpose.Refiner.from_checkpoint` rebuilds the network and its patch
+settings from it), and the layout version `rnnpose_format`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from typing import Any
 import torch
 
 NET_PREFIX = "net."
+# 2: the network is a RefinementLoop around a field estimator (weights under `net.field.`).
+# Format 1 (no `rnnpose_format` entry) held a single RNNPose module; it does not load.
+CHECKPOINT_FORMAT = 2
 
 
 class CheckpointError(RuntimeError):
@@ -34,6 +38,12 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise CheckpointError(f"cannot read checkpoint {path}: {type(err).__name__}: {err}") from err
     if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), dict):
         raise CheckpointError(f"{path} is not a Lightning checkpoint (it has no state_dict)")
+    version = checkpoint.get("rnnpose_format", 1)
+    if version != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} was written by {'an earlier' if version < CHECKPOINT_FORMAT else 'a later'} "
+                              f"version of RNNPose (checkpoint format {version}; this version reads format "
+                              f"{CHECKPOINT_FORMAT}, a refinement loop around a field estimator): retrain it, or "
+                              "use the release that wrote it")
     return checkpoint
 
 

@@ -4,8 +4,11 @@
     python -m rnnpose.evaluate refiner=identity                  the initial poses
     python -m rnnpose.evaluate refiner=oracle                    ground-truth field + the LM solver
     python -m rnnpose.evaluate refiner=classical                 OpenCV DIS flow + the LM solver
+    python -m rnnpose.evaluate data=lmo_sample results=PATH      a BOP results CSV, scored as it is
 
-Prints the per-object table and writes metrics.json in the run directory.
+Prints the per-object table and writes metrics.json, per_instance.csv and overlays/ in the run
+directory. A checkpoint's patch settings (`data.patch_size`, `data.patch_padding`) are those it
+was trained with unless given on the command line.
 """
 
 from __future__ import annotations
@@ -21,49 +24,49 @@ from pathlib import Path  # noqa: E402
 import hydra  # noqa: E402
 import lightning as L  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from omegaconf import DictConfig, open_dict  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict  # noqa: E402
-from rnnpose.evaluation import IdentityRefiner, NetworkRefiner, Refiner, evaluate_split, table  # noqa: E402
-from rnnpose.hydra_utils import choice, instantiate_datamodule, select_device  # noqa: E402
-from rnnpose.objects.registry import ObjectRegistry  # noqa: E402
+from rnnpose.evaluation import evaluate_split, table  # noqa: E402
+from rnnpose.hydra_utils import (  # noqa: E402
+    build_refiner,
+    choice,
+    instantiate_datamodule,
+    overridden,
+    select_device,
+    use_trained_patch,
+)
 
 log = logging.getLogger(__name__)
 
-REFINERS = ("learned", "identity", "oracle", "classical")
-
-
-def build_refiner(cfg: DictConfig, objects: ObjectRegistry, device) -> Refiner:
-    """The refiner named by `cfg.refiner.name`."""
-    name = cfg.refiner.name
-    if name not in REFINERS:
-        raise ValueError(f"unknown refiner {name!r}; choose one of {REFINERS}")
-    if name == "identity":
-        return IdentityRefiner()
-    if name == "learned":
-        if not cfg.get("ckpt_path"):
-            raise ValueError("refiner=learned needs ckpt_path=PATH (a checkpoint of rnnpose.train)")
-        checkpoint = load_checkpoint(cfg.ckpt_path)
-        saved = checkpoint_config(checkpoint)
-        model_cfg = OmegaConf.create(saved["model"]) if saved and "model" in saved else cfg.model
-        net = instantiate(model_cfg)
-        net.load_state_dict(network_state_dict(checkpoint))
-    else:
-        net = instantiate(cfg.model)
-    return NetworkRefiner(net.to(device), instantiate(cfg.renderer), objects)
+def use_results(cfg: DictConfig) -> None:
+    """`results=PATH`: score a BOP results CSV as it is (the identity refiner on its poses)."""
+    if overridden("refiner") and cfg.refiner.name != "identity":
+        raise ValueError(f"results={cfg.results} scores a results file as it is; drop refiner={cfg.refiner.name}")
+    if "init_poses" not in cfg.data:
+        raise ValueError(f"results= needs a BOP dataset (data=lmo_sample or a BOP data config), not data={choice('data')}")
+    with open_dict(cfg):
+        cfg.data.init_poses = cfg.results
+        cfg.refiner.name = "identity"
 
 
 def run(cfg: DictConfig) -> dict:
     """Evaluate the refiner of `cfg`; returns the metrics.json record (also written to the run dir)."""
     L.seed_everything(cfg.seed, workers=True)
     device = select_device(cfg.device)
+    if cfg.get("results"):
+        use_results(cfg)
+    elif cfg.refiner.name == "learned" and cfg.get("ckpt_path"):
+        use_trained_patch(cfg, cfg.data)
+    refiner = build_refiner(cfg, device)
+    if cfg.get("results"):
+        refiner.name = f"results:{Path(cfg.results).name}"
     datamodule = instantiate_datamodule(cfg.data)
-    refiner = build_refiner(cfg, datamodule.objects, device)
-    result, record, path = evaluate_split(refiner, datamodule, cfg.split, Path(cfg.paths.output_dir) / "metrics.json",
-                                          data=choice("data", "synthetic"), device=device)
+    output_dir = Path(cfg.paths.output_dir)
+    result, record = evaluate_split(refiner, datamodule, cfg.split, output_dir, data=choice("data", "synthetic"),
+                                    figures=cfg.num_figures)
     log.info("refiner=%s, data=%s (%s split):\n%s\nwritten to %s", record["refiner"], record["data"], cfg.split,
-             table(result), path)
+             table(result.metrics), output_dir / "metrics.json")
     return record
 
 

@@ -1,26 +1,33 @@
-"""The evaluation loop shared by `rnnpose.evaluate`, the checkpoint evaluation callback and the
-end of `rnnpose.train`: refine every batch of a loader, accumulate the paper's metrics.
+"""The evaluation loop shared by `rnnpose.evaluate`, the checkpoint evaluation during training and
+the end of `rnnpose.train`: refine every batch of a loader with an `rnnpose.Refiner`, accumulate
+the paper's metrics, optionally keep per-instance errors and pictures.
 
-A refiner maps a batch (the README's sample keys) to pose estimates `B x 4 x 4` and a validity mask `B`:
-`IdentityRefiner` returns the initial poses; `NetworkRefiner` runs an RNNPose network, whose
-`flow_source` makes it the learned refiner or the `oracle` / `classical` baselines.
+One rule for failures, here and in `rnnpose.refine`: an instance whose refinement failed (its
+pose could not be cropped or rendered, every solve failed, or the result is not finite) has no
+estimate: it counts as wrong, and `rnnpose.refine` leaves its row out of the results CSV. So does
+an instance the initial estimator missed (`has_init` False).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping, Protocol
+from typing import Iterable, Mapping
 
+import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, Subset
 
-from rnnpose.metrics import PoseErrorMetric, format_table
-from rnnpose.models.rnnpose import FlowSource, ObjectFeatures, RNNPose
+from rnnpose.metrics import PoseErrorMetric, format_table, pose_errors
+from rnnpose.objects.batch import ObjectBatch
 from rnnpose.objects.registry import ObjectRegistry
-from rnnpose.render.base import Renderer
+from rnnpose.refiner import PatchRefinement, Refiner
+
+log = logging.getLogger(__name__)
 
 # The metrics of metrics.json (accuracies and AUCs in percent).
 METRIC_KEYS = (
@@ -33,62 +40,19 @@ METRIC_KEYS = (
     "trans_err_cm_median",
 )
 TABLE_KEYS = METRIC_KEYS + ("count",)
+INSTANCE_COLUMNS = ("scene_id", "im_id", "object", "add_s_init", "add_s", "add_s_init_d", "add_s_d",
+                    "rot_err_deg_init", "rot_err_deg", "trans_err_cm_init", "trans_err_cm", "failed", "reason",
+                    "iterations", "iterations_failed")
 
 
-class Refiner(Protocol):
-    name: str
+@dataclass
+class Evaluation:
+    """What `evaluate` found: `metrics` (`PoseErrorMetric.compute()`), and where asked for, one
+    row per instance (`INSTANCE_COLUMNS`) and pictures (`{object name: H x W x 3 uint8}`)."""
 
-    def __call__(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """(T_pred B x 4 x 4, valid B bool) for a batch on the refiner's device."""
-        ...
-
-
-class IdentityRefiner:
-    """The initial pose, unchanged."""
-
-    name = "identity"
-
-    def __call__(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
-        T_init = batch["T_init"]
-        return T_init, torch.ones(T_init.shape[0], dtype=torch.bool, device=T_init.device)
-
-
-class NetworkRefiner:
-    """An RNNPose network in evaluation mode, without gradients.
-
-    The 3D context and descriptors depend on the object alone; they are computed once for all
-    objects of the registry on the first batch, so make a new refiner whenever the weights change.
-    Only the `oracle` flow source sees `T_gt`.
-    """
-
-    def __init__(self, net: RNNPose, renderer: Renderer, objects: ObjectRegistry) -> None:
-        self.net, self.renderer, self.objects = net, renderer, objects
-        self.name = net.flow_source.value  # learned, oracle or classical
-        self._features: ObjectFeatures | None = None
-
-    def _object_features(self, obj_index: Tensor, device: torch.device, dtype: torch.dtype) -> ObjectFeatures:
-        if self._features is None:
-            points = self.objects.points.to(device=device, dtype=dtype)  # num_obj x N x 3
-            self._features = self.net.encode_objects(points, self.objects.diameters.to(device=device, dtype=dtype))
-        context, descriptors = self._features.context, self._features.descriptors
-        return ObjectFeatures(None if context is None else context[obj_index],
-                              None if descriptors is None else descriptors[obj_index])
-
-    @torch.no_grad()
-    def __call__(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
-        image = batch["image"]
-        obj_index = batch["obj_index"]
-        objects = [self.objects[i] for i in obj_index.tolist()]
-        T_gt = batch["T_gt"] if self.net.flow_source is FlowSource.ORACLE else None
-        features = self._object_features(obj_index.to(image.device), image.device, image.dtype)
-        output = self.net(image, batch["K"], batch["T_init"], objects, self.renderer, T_gt=T_gt,
-                          object_features=features)
-        T_pred = output.T_final.matrix()
-        return T_pred, torch.isfinite(T_pred).flatten(1).all(1)
-
-
-def _to_device(batch: Mapping[str, Tensor], device: torch.device) -> dict[str, Tensor]:
-    return {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
+    metrics: dict[str, dict]
+    instances: list[dict] = field(default_factory=list)
+    figures: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def shard(loader: DataLoader, rank: int, world_size: int, max_samples: int | None = None) -> DataLoader:
@@ -105,41 +69,112 @@ def evaluate(
     loader: Iterable[Mapping[str, Tensor]],
     objects: ObjectRegistry,
     *,
-    device: str | torch.device = "cpu",
     rank: int = 0,
     world_size: int = 1,
-    max_batches: int | None = None,
-) -> dict[str, dict]:
-    """Refine every batch of `loader` and return `PoseErrorMetric.compute()` of the estimates.
+    max_samples: int | None = None,
+    instances: bool = False,
+    figures: int = 0,
+) -> Evaluation:
+    """Refine every batch of `loader` (the README's sample keys) and measure the estimates.
 
     With `world_size > 1` (inside an initialised process group) rank r refines every
-    world_size-th sample (`shard`) and the result is gathered over all ranks, which must all
-    call this. `max_batches` limits the evaluation to the loader's first batches.
+    world_size-th sample (`shard`) and the metrics are gathered over all ranks, which must all
+    call this. `max_samples` limits the evaluation to the loader's first samples; `instances`
+    keeps one row per instance; `figures` draws the first instance of up to that many objects.
     """
-    device = torch.device(device)
     if world_size > 1 and not isinstance(loader, DataLoader):
         raise ValueError("a distributed evaluation needs a DataLoader of a map-style dataset to shard")
-    if isinstance(loader, DataLoader) and (world_size > 1 or max_batches is not None):
-        max_samples = None if max_batches is None else max_batches * loader.batch_size
-        loader, max_batches = shard(loader, rank, world_size, max_samples), None
-    network = getattr(refiner, "net", None)
-    was_training = network.training if network is not None else False
-    if network is not None:
-        network.eval()
+    if isinstance(loader, DataLoader) and (world_size > 1 or max_samples is not None):
+        loader = shard(loader, rank, world_size, max_samples)
+    refiner.use_objects(objects)
     metric = PoseErrorMetric.from_registry(objects, sync_on_compute=world_size > 1)
-    try:
-        for i, batch in enumerate(loader):
-            if max_batches is not None and i >= max_batches:
-                break
-            batch = _to_device(batch, device)
-            T_pred, valid = refiner(batch)
-            if "has_init" in batch:  # an instance the initial estimator missed counts as wrong
-                valid = valid & batch["has_init"].bool()
-            metric.update(batch["obj_index"], T_pred, batch["T_gt"], K=batch["K"], valid=valid)
-        return metric.compute()
-    finally:
-        if network is not None:
-            network.train(was_training)
+    result = Evaluation(metrics={})
+    for batch in loader:
+        obj_index = batch["obj_index"]
+        T_gt = batch["T_gt"]
+        out = refiner.refine_patches(batch["image"], batch["K"], batch["T_init"], obj_index,
+                                     T_gt=T_gt if refiner.name == "oracle" else None)
+        has_init = batch["has_init"].bool() if "has_init" in batch else torch.ones_like(out.failed.cpu())
+        valid = ~out.failed.cpu() & has_init
+        batch_objects = objects.batch(obj_index)
+        metric.update(batch_objects, out.T_m2c, T_gt, K=batch["K"], valid=valid)
+        if out.failed.any():
+            _log_failures(batch, batch_objects, out)
+        if instances or figures:
+            rows = _instance_rows(batch, batch_objects, out, valid)
+            result.instances.extend(rows if instances else [])
+            for b, row in enumerate(rows):
+                if len(result.figures) < figures and row["object"] not in result.figures:
+                    result.figures[row["object"]] = _figure(batch, batch_objects, out, b)
+    result.metrics = metric.compute()
+    return result
+
+
+def _identity_of(batch: Mapping[str, Tensor], b: int) -> dict:
+    scene = int(batch["scene_id"][b]) if "scene_id" in batch else -1
+    image = int(batch["im_id"][b]) if "im_id" in batch else -1
+    return {"scene_id": scene, "im_id": image}
+
+
+def _log_failures(batch, objects, out: PatchRefinement) -> None:
+    reasons = failure_reasons(out)
+    for b in out.failed.nonzero()[:, 0].tolist():
+        where = _identity_of(batch, b)
+        log.warning("refinement failed (counted wrong): scene %d, image %d, object %s: %s", where["scene_id"],
+                    where["im_id"], objects.models[b].name, reasons[b])
+
+
+def failure_reasons(out: PatchRefinement) -> list[str | None]:
+    """Why each sample failed (None where it did not)."""
+    reasons: list[str | None] = [None] * len(out.failed)
+    if out.output is None:
+        return reasons
+    first = out.output.cycles[0]
+    rendered = first.render_mask.flatten(1).any(1)
+    finite = torch.isfinite(out.output.T_final.data).all(-1)
+    for b in out.failed.nonzero()[:, 0].tolist():
+        if not bool(out.output.usable[b]):
+            reasons[b] = "the pose could not be cropped (not finite, or the object behind the camera)"
+        elif not bool(rendered[b]):
+            reasons[b] = "the object is not in view at the initial pose (empty render)"
+        elif not bool(finite[b]):
+            reasons[b] = "the refined pose is not finite"
+        else:
+            reasons[b] = "every solve failed (too few weighted pixels, or the field moved the object off)"
+    return reasons
+
+
+def _instance_rows(batch, objects, out: PatchRefinement, valid: Tensor) -> list[dict]:
+    T_gt, K = batch["T_gt"], batch["K"]
+    before = pose_errors(objects, batch["T_init"], T_gt, K)
+    after = pose_errors(objects, out.T_m2c, T_gt, K, valid)
+    reasons = failure_reasons(out)
+    iterations = out.trajectory.shape[1] if out.output is not None else 0
+    failed_steps = ([int(sum(bool(it.failed[b]) for c in out.output.cycles for it in c.iterations))
+                     for b in range(len(objects))] if out.output is not None else [0] * len(objects))
+    rows = []
+    for b, model in enumerate(objects.models):
+        d = model.diameter
+        rows.append({**_identity_of(batch, b), "object": model.name,
+                     "add_s_init": float(before["add_s"][b]), "add_s": float(after["add_s"][b]),
+                     "add_s_init_d": float(before["add_s"][b]) / d, "add_s_d": float(after["add_s"][b]) / d,
+                     "rot_err_deg_init": float(before["rot_err"][b]), "rot_err_deg": float(after["rot_err"][b]),
+                     "trans_err_cm_init": float(before["trans_err"][b]), "trans_err_cm": float(after["trans_err"][b]),
+                     "failed": bool(out.failed[b]) or not bool(valid[b]), "reason": reasons[b] or "",
+                     "iterations": iterations, "iterations_failed": failed_steps[b]})
+    return rows
+
+
+def _figure(batch, objects, out: PatchRefinement, b: int) -> np.ndarray:
+    from rnnpose.visualize import refinement_figure
+
+    model = objects.models[b]
+    T_gt = batch["T_gt"][b:b + 1]
+    trajectory = torch.cat([batch["T_init"][b:b + 1], out.trajectory[b].cpu()])  # (1 + KN) x 4 x 4
+    single = ObjectBatch.of([model] * len(trajectory), keys=(objects.keys[b],) * len(trajectory))
+    errors = pose_errors(single, trajectory, T_gt.expand(len(trajectory), 4, 4))["add_s"] / model.diameter
+    return refinement_figure(batch["image"][b], batch["K"][b], model.points, batch["T_init"][b], out.T_m2c[b].cpu(),
+                             T_gt[0], errors.numpy(), title=f"{model.name}", failed=bool(out.failed[b]))
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -170,15 +205,48 @@ def write_metrics(path: str | Path, record: Mapping) -> Path:
     return path
 
 
-def evaluate_split(refiner: Refiner, datamodule, split: str, output_path: str | Path, *, data: str,
-                   device: str | torch.device = "cpu") -> tuple[dict[str, dict], dict, Path]:
-    """`evaluate` on a DataModule's `<split>_dataloader()` and write its metrics.json record to
-    `output_path`; `data` names the data in the record. Returns (result, record, path)."""
+def evaluate_split(refiner: Refiner, datamodule, split: str, output_dir: str | Path, *, data: str,
+                   instances: bool = True, figures: int = 8, extra: Mapping | None = None) -> tuple[Evaluation, dict]:
+    """`evaluate` on a DataModule's `<split>_dataloader()`; writes `metrics.json` (its record,
+    plus `extra`), and with `instances` / `figures` `per_instance.csv` and `overlays/<object>.png`,
+    into `output_dir`. Returns (the evaluation, the record)."""
+    loader_of = getattr(datamodule, f"{split}_dataloader", None)
+    if split not in ("train", "val", "test") or loader_of is None:
+        raise ValueError(f"split={split!r}: choose val or test (the splits of {type(datamodule).__name__})")
     datamodule.setup("test")
-    loader = getattr(datamodule, f"{split}_dataloader")()
-    result = evaluate(refiner, loader, datamodule.objects, device=device)
-    record = metrics_record(result, refiner=refiner.name, data=data)
-    return result, record, write_metrics(output_path, record)
+    result = evaluate(refiner, loader_of(), datamodule.objects, instances=instances, figures=figures)
+    record = {**metrics_record(result.metrics, refiner=refiner.name, data=data), **(extra or {})}
+    output_dir = Path(output_dir)
+    write_metrics(output_dir / "metrics.json", record)
+    if result.instances:
+        write_instances(output_dir / "per_instance.csv", result.instances)
+    for name, image in result.figures.items():
+        write_image(output_dir / "overlays" / f"{name}.png", image)
+    return result, record
+
+
+def write_instances(path: str | Path, rows: Iterable[Mapping]) -> Path:
+    """`per_instance.csv`: one row per instance, the columns of INSTANCE_COLUMNS."""
+    import csv
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=INSTANCE_COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    return path
+
+
+def write_image(path: str | Path, image: np.ndarray) -> Path:
+    """An `H x W x 3` uint8 RGB image as PNG."""
+    import cv2
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return path
 
 
 def table(result: Mapping[str, dict]) -> str:

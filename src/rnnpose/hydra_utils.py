@@ -17,7 +17,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf, read_write
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,13 @@ def choice(group: str, default: str = "") -> str:
     return str(HydraConfig.get().runtime.choices.get(group, default))
 
 
+def overridden(key: str) -> bool:
+    """Whether this run's command line sets `key` (a dotted key such as `data.patch_size`, or a group)."""
+    if not HydraConfig.initialized():
+        return False
+    return any(o.split("=", 1)[0].lstrip("+~") == key for o in HydraConfig.get().overrides.task)
+
+
 def instantiate_datamodule(cfg: DictConfig):
     """The DataModule of a `data/` config; keys listed in `_inputs_` (e.g. `models_dir`) feed the
     config's interpolations and are not passed to the DataModule. A missing mandatory value
@@ -59,9 +66,60 @@ def instantiate_dict(cfg: DictConfig | None) -> list[Any]:
 
 
 def select_device(device: str) -> torch.device:
+    """`auto` (CUDA where there is a GPU), `cpu`, `cuda`, `cuda:N`; a clear error for a device that is not here."""
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        chosen = torch.device(device)
+    except RuntimeError as err:
+        raise ValueError(f"device={device!r} is not a device name (auto, cpu, cuda, cuda:N): {err}") from None
+    if chosen.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={device} but this machine has no CUDA GPU (torch {torch.__version__}); "
+                         "use device=cpu or device=auto")
+    if chosen.type == "cuda" and chosen.index is not None and chosen.index >= torch.cuda.device_count():
+        raise ValueError(f"device={device} but this machine has {torch.cuda.device_count()} CUDA GPU(s)")
+    return chosen
+
+
+REFINERS = ("learned", "identity", "oracle", "classical")
+PATCH_KEYS = ("patch_size", "patch_padding")
+
+
+def build_refiner(cfg: DictConfig, device: torch.device, **patch):
+    """The `rnnpose.Refiner` named by `cfg.refiner.name`: `learned` from `cfg.ckpt_path`, the loop
+    of `oracle` / `classical` from `cfg.model`; `patch`: patch settings (learned: the checkpoint's)."""
+    from rnnpose.refiner import Refiner
+
+    name = cfg.refiner.name
+    if name not in REFINERS:
+        raise ValueError(f"unknown refiner {name!r}; choose one of {REFINERS}")
+    patch = {k: v for k, v in patch.items() if v is not None}
+    if name == "identity":
+        return Refiner.identity(**patch)
+    renderer = instantiate(cfg.renderer)
+    if name == "learned":
+        if not cfg.get("ckpt_path"):
+            raise ValueError("refiner=learned needs ckpt_path=PATH (a checkpoint of rnnpose.train)")
+        return Refiner.from_checkpoint(cfg.ckpt_path, device, renderer=renderer, **patch)
+    return Refiner(instantiate(cfg.model), renderer=renderer, device=device, name=name, **patch)
+
+
+def use_trained_patch(cfg: DictConfig, node: DictConfig, prefix: str = "data.") -> None:
+    """Give `node` the patch settings of `cfg.ckpt_path`'s training where the command line does not set
+    `<prefix>patch_size` / `<prefix>patch_padding`."""
+    from rnnpose.checkpoint import checkpoint_config, load_checkpoint
+    from rnnpose.refiner import trained_patch
+
+    config = checkpoint_config(load_checkpoint(cfg.ckpt_path))
+    if config is None:
+        return
+    saved = dict(zip(PATCH_KEYS, trained_patch(config)))
+    with open_dict(node):
+        for key in PATCH_KEYS:
+            if not overridden(prefix + key):
+                if node.get(key) != saved[key]:
+                    log.info("%s%s=%s from the checkpoint (the network was trained with it)", prefix, key, saved[key])
+                node[key] = saved[key]
 
 
 def resume_path(ckpt_path: str | None, output_dir: str | Path, auto_resume: bool) -> str | None:

@@ -18,8 +18,8 @@ from torch import Tensor
 
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import crop_image
-from rnnpose.geometry.fields import pixel_grid, pose_induced_field
-from rnnpose.geometry.symmetry import closest_symmetric_pose
+from rnnpose.geometry.fields import ground_truth_flow
+from rnnpose.objects.batch import ObjectBatch
 
 
 def descriptor_distance(a: Tensor, b: Tensor) -> Tensor:
@@ -215,17 +215,6 @@ def model_alignment_loss(T_pred: Pose, T_gt: Pose, points: Tensor, symmetric: Te
     return loss
 
 
-def ground_truth_flow(depth_ref: Tensor, camera: Camera, T_ref: Pose, T_gt: Pose) -> tuple[Tensor, Tensor]:
-    """The field of Eq. 1 with the true pose: `flow_gt B x 2 x S x S` and `valid B x S x S`.
-
-    `pi(T_gt T_ref^-1 X_ref) - x` at every reference pixel with depth.
-    """
-    corr, valid = pose_induced_field(depth_ref, camera, T_gt @ T_ref.inv())  # B x S x S x 2
-    grid = pixel_grid(*depth_ref.shape[-2:], dtype=corr.dtype, device=corr.device)
-    flow = torch.where(valid[..., None], corr - grid, 0).permute(0, 3, 1, 2)
-    return flow, valid
-
-
 def correspondence_loss(flow: Tensor, flow_gt: Tensor, valid: Tensor) -> Tensor:
     """L_corr for one iteration: RAFT's L1 between `flow` and `flow_gt` (`B x 2 x S x S`, pixels).
 
@@ -262,26 +251,26 @@ class RNNPoseLoss:
         self.desc_kwargs = dict(pos_radius=pos_radius, safe_radius=safe_radius, num_samples=num_samples,
                                 num_bg_samples=num_bg_samples)
 
-    def __call__(self, output, T_gt: Pose, points: Tensor, diameter: Tensor, symmetric: Tensor, K: Tensor,
-                 depth_gt: Tensor | None = None, mask_gt: Tensor | None = None,
-                 symmetries: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+    def __call__(self, output, objects: ObjectBatch, T_gt: Pose, K: Tensor, depth_gt: Tensor | None = None,
+                 mask_gt: Tensor | None = None, generator: torch.Generator | None = None
+                 ) -> tuple[Tensor, dict[str, Tensor]]:
         """Per-sample total `B` and the per-sample terms.
 
         Args:
-            output: the network's `RefinerOutput`.
-            T_gt: true poses (batch B); points: B x N x 3 model points; diameter: B; symmetric: B bool.
-            K: B x 3 x 3 intrinsics of the observed patch; depth_gt, mask_gt: B x P x P of the
-                observed patch, needed by L_desc.
-            symmetries: `stack_symmetries` of the objects (B x S x 4 x 4, B x S); with them the
-                ground-truth field of each cycle aims at the symmetric pose nearest its reference.
+            output: the loop's `RefinerOutput`.
+            objects: the batch's objects (`ObjectRegistry.batch`) on the output's device.
+            T_gt: true poses (batch B); K: `B x 3 x 3` intrinsics of the observed patch.
+            depth_gt, mask_gt: `B x P x P` of the observed patch, needed by L_desc.
+            generator: the descriptor loss's pixel sampling (seed it for reproducible steps).
+        With `symmetric_aware`, the symmetric samples' L_ma is the closest-point variant and the
+        ground-truth field of each cycle aims at the symmetric twin nearest its reference pose.
         """
+        points = objects.points
         zero = points.new_zeros(points.shape[0])
         terms = {"loss_ma": zero, "loss_corr": zero, "loss_desc": zero}
-        sym = symmetric.nonzero()[:, 0] if self.symmetric_aware else None  # once, for every iteration
+        sym = objects.symmetric_index if self.symmetric_aware else None
         for cycle in output.cycles:
-            T_target = T_gt
-            if symmetries is not None and self.symmetric_aware:
-                T_target = closest_symmetric_pose(T_gt, cycle.T_ref, *symmetries, points[:, :256])
+            T_target = objects.nearest_twin(T_gt, cycle.T_ref) if self.symmetric_aware else T_gt
             flow_gt, valid = (ground_truth_flow(cycle.render_depth, cycle.camera, cycle.T_ref, T_target)
                               if self.w_corr else (None, None))
             for it in cycle.iterations:
@@ -292,12 +281,12 @@ class RNNPoseLoss:
             if self.w_desc and cycle.desc_image is not None:
                 if depth_gt is None or mask_gt is None:
                     raise ValueError("the descriptor loss needs depth_gt and mask_gt of the observed patch")
-                loss, _ = self._descriptor_term(cycle, T_gt, points, diameter, K, depth_gt, mask_gt)
+                loss, _ = self._descriptor_term(cycle, T_gt, objects, K, depth_gt, mask_gt, generator)
                 terms["loss_desc"] = terms["loss_desc"] + loss / len(output.cycles)
         total = self.w_ma * terms["loss_ma"] + self.w_corr * terms["loss_corr"] + self.w_desc * terms["loss_desc"]
         return total, terms
 
-    def _descriptor_term(self, cycle, T_gt: Pose, points, diameter, K, depth_gt, mask_gt):
+    def _descriptor_term(self, cycle, T_gt: Pose, objects: ObjectBatch, K, depth_gt, mask_gt, generator):
         P = depth_gt.shape[-1]
         S = cycle.desc_image.shape[-1]
         patch_camera = Camera.from_K(K, (P, P))
@@ -306,5 +295,5 @@ class RNNPoseLoss:
         depth, fg = cropped[:, 0], (cropped[:, 1] > 0.5) & (cropped[:, 0] > 0)
         X_obs, _ = camera.unproject_depth(depth)  # B x S x S x 3, camera frame
         fg_points_model = T_gt.inv().transform(X_obs.flatten(1, 2)).unflatten(1, (S, S))
-        return descriptor_loss(cycle.desc_image, cycle.desc_model, points, fg_points_model, fg, diameter,
-                               **self.desc_kwargs)
+        return descriptor_loss(cycle.desc_image, cycle.desc_model, objects.points, fg_points_model, fg,
+                               objects.diameters, generator=generator, **self.desc_kwargs)

@@ -5,7 +5,8 @@ Poses are plain `B x 4 x 4` tensors (model to camera, metres). A missing estimat
 of `inf`: it is wrong under every threshold and counts in every denominator.
 Naming: `add_s` is ADD(-S) (ADD-S for symmetric objects, ADD otherwise); `adds` is ADD-S always.
 For objects with known symmetries the rotation and translation errors are measured to the
-symmetric twin of the ground truth nearest the estimate (every twin is a correct pose).
+symmetric twin of the ground truth nearest the estimate (`ObjectBatch.nearest_twin`: every twin
+is a correct pose).
 """
 
 from __future__ import annotations
@@ -19,12 +20,12 @@ from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
 from rnnpose.geometry import Pose
-from rnnpose.geometry.symmetry import closest_symmetric_pose
+from rnnpose.objects.batch import ObjectBatch
 
 THRESHOLDS = (0.02, 0.05, 0.1)  # fractions of the diameter (paper Tab. 1)
 AUC_MAX_THRESHOLD = 0.1  # metres (PoseCNN)
 _CDIST_ELEMENTS = 1 << 22  # distances per cdist chunk
-_TWIN_POINTS = 128  # evaluation points that choose the nearest symmetric twin
+ERROR_KEYS = ("add_s", "adds", "rot_err", "trans_err", "proj_err")  # per-sample errors of `pose_errors`
 
 
 def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
@@ -162,17 +163,59 @@ def median(values: torch.Tensor) -> float:
     return float(values[(n - 1) // 2] / 2 + values[n // 2] / 2)
 
 
+def pose_errors(
+    objects: ObjectBatch,
+    T_pred: torch.Tensor,
+    T_gt: torch.Tensor,
+    K: torch.Tensor | None = None,
+    valid: torch.Tensor | None = None,
+    trees: dict[bytes, cKDTree] | None = None,
+) -> dict[str, torch.Tensor]:
+    """Per-sample errors of a batch, float64 on the host: `add_s`, `adds` (metres), `rot_err`
+    (degrees) and `trans_err` (cm) to the nearest symmetric twin, `proj_err` (pixels; NaN without K).
+
+    Args:
+        objects: the batch's objects; T_pred, T_gt: `B x 4 x 4`; K: `B x 3 x 3`;
+        valid: `B` bool (False: missing estimate, all its errors are inf);
+        trees: a cache of KD-trees of the evaluation points, keyed by object key (filled here).
+    """
+    B = T_pred.shape[0]
+    if T_pred.shape != (B, 4, 4) or T_gt.shape != (B, 4, 4) or len(objects) != B:
+        raise ValueError(f"expected B objects and poses B x 4 x 4, got {len(objects)} objects, "
+                         f"{tuple(T_pred.shape)}, {tuple(T_gt.shape)}")
+    trees = {} if trees is None else trees
+    T_pred, T_gt = T_pred.detach().double().cpu(), T_gt.detach().double().cpu()
+    valid = torch.ones(B, dtype=torch.bool) if valid is None else valid.detach().bool().cpu()
+    # a missing estimate may hold any matrix: evaluate it at T_gt, then its errors become inf
+    T_pred = torch.where(valid[:, None, None], T_pred, T_gt)
+    errors = {name: torch.full((B,), float("nan"), dtype=torch.float64) for name in ERROR_KEYS}
+    host = objects.to("cpu", torch.float64)
+    for key in dict.fromkeys(objects.keys):
+        sel = torch.tensor([k == key for k in objects.keys])
+        model = objects.models[int(sel.nonzero()[0])]
+        pts = model.eval_points.double()
+        if key not in trees:
+            trees[key] = cKDTree(pts.numpy())
+        adds = adds_error(T_pred[sel], T_gt[sel], pts, tree=trees[key])
+        errors["adds"][sel] = adds
+        errors["add_s"][sel] = adds if model.symmetric else add_error(T_pred[sel], T_gt[sel], pts)
+        if K is not None:
+            errors["proj_err"][sel] = projection_error_px(T_pred[sel], T_gt[sel], pts, K.detach().cpu()[sel])
+    T_twin = host.nearest_twin(Pose.from_4x4(T_gt), Pose.from_4x4(T_pred)).matrix()
+    errors["rot_err"] = rotation_error_deg(T_pred, T_twin)
+    errors["trans_err"] = translation_error_cm(T_pred, T_twin)
+    for err in errors.values():
+        err[~valid] = float("inf")
+    return errors
+
+
 class PoseErrorMetric(Metric):
     """Per-object pose errors accumulated over batches and DDP ranks; `compute()` gives the
     paper's per-object table and its mean over objects.
 
     Args:
-        names: object names, indexed by `obj_index`.
-        eval_points: per object `M_i x 3` points (metres) for ADD / ADD-S / projection.
+        names: object names, indexed by `ObjectBatch.index`.
         diameters: `num_obj` diameters (metres).
-        symmetric: `num_obj` bool, ADD-S in ADD(-S) for these objects.
-        symmetries: per object `S_i x 4 x 4` model-frame symmetry transformations (identity
-            included) or None; rotation and translation errors go to the nearest twin.
         thresholds: diameter fractions for the ADD(-S) accuracies.
         auc_max_threshold: upper end of the AUC thresholds (metres).
 
@@ -184,15 +227,12 @@ class PoseErrorMetric(Metric):
     full_state_update = False
     is_differentiable = False
     higher_is_better = None
-    _STATES = ("obj_index", "add_s", "adds", "rot_err", "trans_err", "proj_err")
+    _STATES = ("obj_index",) + ERROR_KEYS
 
     def __init__(
         self,
         names: Sequence[str],
-        eval_points: Sequence[torch.Tensor],
         diameters: Sequence[float] | torch.Tensor,
-        symmetric: Sequence[bool] | torch.Tensor,
-        symmetries: Sequence[torch.Tensor | None] | None = None,
         thresholds: Sequence[float] = THRESHOLDS,
         auc_max_threshold: float = AUC_MAX_THRESHOLD,
         **kwargs,
@@ -201,85 +241,32 @@ class PoseErrorMetric(Metric):
         self.names = list(names)
         self.thresholds = tuple(float(k) for k in thresholds)
         self.auc_max_threshold = float(auc_max_threshold)
-        self._points = [torch.as_tensor(p, dtype=torch.float64).cpu() for p in eval_points]
-        self._trees = [cKDTree(p.numpy()) for p in self._points]
         self._diameters = torch.as_tensor(diameters, dtype=torch.float64).cpu()
-        self._symmetric = torch.as_tensor(symmetric, dtype=torch.bool).cpu()
-        if not (len(self.names) == len(self._points) == len(self._diameters) == len(self._symmetric)):
-            raise ValueError("names, eval_points, diameters and symmetric need one entry per object")
-        self._symmetries = self._check_symmetries(symmetries)
+        if len(self.names) != len(self._diameters):
+            raise ValueError("names and diameters need one entry per object")
+        self._trees: dict[bytes, cKDTree] = {}
         for state in self._STATES:
             self.add_state(state, default=[], dist_reduce_fx="cat")
 
-    def _check_symmetries(self, symmetries) -> list[torch.Tensor | None]:
-        if symmetries is None:
-            return [None] * len(self.names)
-        if len(symmetries) != len(self.names):
-            raise ValueError(f"symmetries needs one entry per object ({len(self.names)}), got {len(symmetries)}")
-        checked = []
-        for name, sym in zip(self.names, symmetries, strict=True):
-            if sym is not None:
-                sym = torch.as_tensor(sym, dtype=torch.float64).cpu()
-                if sym.ndim != 3 or sym.shape[1:] != (4, 4):
-                    raise ValueError(f"{name}: symmetries must be S x 4 x 4, got {tuple(sym.shape)}")
-                sym = sym if len(sym) > 1 else None  # the identity alone changes nothing
-            checked.append(sym)
-        return checked
-
     @classmethod
     def from_registry(cls, registry, **kwargs) -> "PoseErrorMetric":
-        """From an `rnnpose.objects.ObjectRegistry` (names, eval points, diameters, symmetric,
-        symmetries)."""
-        return cls(registry.names, registry.eval_points, registry.diameters, registry.symmetric,
-                   symmetries=registry.symmetries, **kwargs)
+        """From an `rnnpose.objects.ObjectRegistry` (names and diameters)."""
+        return cls(registry.names, registry.diameters, **kwargs)
 
     def update(
         self,
-        obj_index: torch.Tensor,
+        objects: ObjectBatch,
         T_pred: torch.Tensor,
         T_gt: torch.Tensor,
         K: torch.Tensor | None = None,
         valid: torch.Tensor | None = None,
     ) -> None:
-        """Add a batch: `obj_index` B, `T_pred` / `T_gt` B x 4 x 4, `K` B x 3 x 3, `valid` B
-        (False: missing estimate, all its errors are inf)."""
-        B = T_pred.shape[0]
-        if T_pred.shape != (B, 4, 4) or T_gt.shape != (B, 4, 4) or obj_index.shape != (B,):
-            shapes = f"{tuple(obj_index.shape)}, {tuple(T_pred.shape)}, {tuple(T_gt.shape)}"
-            raise ValueError(f"expected obj_index B and poses B x 4 x 4, got {shapes}")
-        obj_index = obj_index.detach().long().cpu()
-        T_pred, T_gt = T_pred.detach().double().cpu(), T_gt.detach().double().cpu()
-        valid = torch.ones(B, dtype=torch.bool) if valid is None else valid.detach().bool().cpu()
-        # a missing estimate may hold any matrix: evaluate it at T_gt, then its errors become inf
-        T_pred = torch.where(valid[:, None, None], T_pred, T_gt)
-        errors = {name: torch.full((B,), float("nan"), dtype=torch.float64) for name in self._STATES[1:]}
-        T_twin = T_gt.clone()  # the ground truth, or its symmetric twin nearest the estimate
-        for obj in obj_index.unique().tolist():
-            sel = obj_index == obj
-            pts, tree = self._points[obj], self._trees[obj]
-            adds = adds_error(T_pred[sel], T_gt[sel], pts, tree=tree)
-            errors["adds"][sel] = adds
-            errors["add_s"][sel] = adds if self._symmetric[obj] else add_error(T_pred[sel], T_gt[sel], pts)
-            if K is not None:
-                errors["proj_err"][sel] = projection_error_px(T_pred[sel], T_gt[sel], pts, K.detach().cpu()[sel])
-            if self._symmetries[obj] is not None:
-                T_twin[sel] = self._nearest_twin(obj, T_pred[sel], T_gt[sel])
-        errors["rot_err"] = rotation_error_deg(T_pred, T_twin)
-        errors["trans_err"] = translation_error_cm(T_pred, T_twin)
+        """Add a batch: its objects (`registry.batch(obj_index)`), `T_pred` / `T_gt` B x 4 x 4,
+        `K` B x 3 x 3, `valid` B (False: missing estimate, all its errors are inf)."""
+        errors = pose_errors(objects, T_pred, T_gt, K, valid, self._trees)
         for name, err in errors.items():
-            err[~valid] = float("inf")
             getattr(self, name).append(err.to(self.device))
-        self.obj_index.append(obj_index.to(self.device))
-
-    def _nearest_twin(self, obj: int, T_pred: torch.Tensor, T_gt: torch.Tensor) -> torch.Tensor:
-        """`T_gt @ S` for the symmetry `S` of object `obj` that brings its points nearest `T_pred`."""
-        n = T_gt.shape[0]
-        sym = self._symmetries[obj][None].expand(n, -1, -1, -1)
-        pts = self._points[obj]
-        pts = pts[:: max(1, len(pts) // _TWIN_POINTS)]  # spread over the model, whatever its order
-        twin = closest_symmetric_pose(Pose.from_4x4(T_gt), Pose.from_4x4(T_pred), sym,
-                                      torch.ones(sym.shape[:2], dtype=torch.bool), pts[None].expand(n, -1, -1))
-        return twin.matrix()
+        self.obj_index.append(objects.index.to(self.device))
 
     def compute(self) -> dict[str, dict]:
         empty = isinstance(self.obj_index, list) and not self.obj_index

@@ -17,6 +17,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import logging  # noqa: E402
+import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import hydra  # noqa: E402
@@ -26,7 +27,7 @@ from omegaconf import DictConfig  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.checkpoint import load_checkpoint, network_state_dict  # noqa: E402
-from rnnpose.evaluation import NetworkRefiner, evaluate_split, table  # noqa: E402
+from rnnpose.evaluation import evaluate_split, table, write_metrics  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
     choice,
     ddp_relaunch_under_multirun,
@@ -37,8 +38,11 @@ from rnnpose.hydra_utils import (  # noqa: E402
     resume_path,
     select_device,
 )
+from rnnpose.refiner import Refiner  # noqa: E402
 
 log = logging.getLogger(__name__)
+# The held-out split is the EvaluationCallback's (the one evaluation path); Lightning's own val loop is off.
+warnings.filterwarnings("ignore", message="You passed in a `val_dataloader` but have no `validation_step`")
 
 
 def train(cfg: DictConfig) -> dict | None:
@@ -73,21 +77,36 @@ def train(cfg: DictConfig) -> dict | None:
 
 
 def final_evaluation(trainer: L.Trainer, module, datamodule, cfg: DictConfig, output_dir: Path) -> dict:
-    """The test-set evaluation at the end of training, with the best held-out checkpoint if any."""
-    best = next((cb.best_path for cb in trainer.callbacks if getattr(cb, "best_path", None)), None)
-    if best is not None and Path(best).is_file():
-        log.info("final evaluation with the best held-out checkpoint %s", best)
-        module.net.load_state_dict(network_state_dict(load_checkpoint(best)))
+    """The test-set evaluation at the end of training: the best held-out checkpoint's weights
+    (metrics.json), and where those are not the last weights, the last ones too (metrics_last.json).
+    Each record says which weights it evaluated (`weights`: checkpoint and step)."""
     device = select_device(cfg.device)
-    refiner = NetworkRefiner(module.net.to(device), module.renderer, datamodule.objects)
-    result, record, path = evaluate_split(refiner, datamodule, cfg.eval_split, output_dir / "metrics.json",
-                                          data=choice("data", "synthetic"), device=device)
+    last_step = trainer.global_step
+    callback = next((cb for cb in trainer.callbacks if getattr(cb, "best_path", None)), None)
+    runs = [("last", None, last_step)]
+    if callback is not None and Path(callback.best_path).is_file() and callback.best_step != last_step:
+        runs = [("best", callback.best_path, callback.best_step), ("last", None, last_step)]
+    last_weights = {k: v.detach().clone() for k, v in module.net.state_dict().items()}
+    records = {}
+    for name, path, step in runs:
+        module.net.load_state_dict(last_weights if path is None else network_state_dict(load_checkpoint(path)))
+        refiner = Refiner(module.net, renderer=module.renderer, device=device, name="learned")
+        folder = output_dir if not records else output_dir / f"final_{name}"
+        weights = {"checkpoint": name if path else "last", "step": int(step)}
+        result, record = evaluate_split(refiner, datamodule, cfg.eval_split, folder, data=choice("data", "synthetic"),
+                                        figures=cfg.get("num_figures", 8), extra={"weights": weights})
+        log.info("evaluation of the %s weights (step %d) on the %s split:\n%s\nwritten to %s", name, step,
+                 cfg.eval_split, table(result.metrics), folder / "metrics.json")
+        records[name] = record
+    record = next(iter(records.values()))
+    if len(records) > 1:
+        record["last"] = {"weights": records["last"]["weights"], "mean": records["last"]["mean"]}
+        write_metrics(output_dir / "metrics.json", record)
+    module.net.load_state_dict(last_weights)
     for logger in trainer.loggers:  # test/<metric>: what a wandb sweep optimises
         logger.log_metrics({f"test/{k}": v for k, v in record["mean"].items() if v is not None},
                            step=trainer.global_step)
         logger.save()
-    log.info("evaluation of the trained network on the %s split:\n%s\nwritten to %s", cfg.eval_split,
-             table(result), path)
     return record
 
 

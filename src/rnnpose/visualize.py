@@ -76,3 +76,53 @@ def contact_sheet(tiles: Sequence[np.ndarray], columns: int, gap: int = 4) -> np
         r, c = divmod(i, columns)
         sheet[r * (h + gap): r * (h + gap) + h, c * (w + gap): c * (w + gap) + w] = tile
     return sheet
+
+
+def figure_to_array(fig) -> np.ndarray:
+    """A matplotlib figure rendered to `H x W x 3` uint8 RGB (the figure is closed)."""
+    import matplotlib.pyplot as plt
+
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return image
+
+
+def refinement_figure(
+    image: torch.Tensor | np.ndarray,
+    K: torch.Tensor | np.ndarray,
+    points: torch.Tensor | np.ndarray,
+    T_init: torch.Tensor | np.ndarray,
+    T_pred: torch.Tensor | np.ndarray,
+    T_gt: torch.Tensor | np.ndarray | None,
+    errors: Sequence[float] | np.ndarray,
+    title: str = "",
+    failed: bool = False,
+    threshold: float = 0.1,
+) -> np.ndarray:
+    """One refinement as the paper's Fig. 5 draws it (the object's box at the initial pose white,
+    refined red, true blue) beside its per-iteration error curve (`errors`: ADD(-S) / diameter
+    at the initial pose, then after every iteration). `H x W x 3` uint8."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    as_np = {k: np.asarray(v.detach().cpu() if isinstance(v, torch.Tensor) else v, dtype=np.float64)
+             for k, v in {"init": T_init, "pred": T_pred, "gt": T_gt}.items() if v is not None}
+    K = np.asarray(K.detach().cpu() if isinstance(K, torch.Tensor) else K, dtype=np.float64)
+    points = points.detach().cpu().numpy() if isinstance(points, torch.Tensor) else np.asarray(points)
+    drawn = draw_poses(image, K, points, as_np)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(8, 4), dpi=100, gridspec_kw={"width_ratios": [1, 1.2]})
+    left.imshow(drawn)
+    left.set_axis_off()
+    left.set_title(f"{title}: init white, refined red, truth blue" + (" (failed)" if failed else ""), fontsize=8)
+    errors = np.asarray(errors, dtype=np.float64)
+    right.plot(np.arange(len(errors)), errors, "o-", color="tab:red", markersize=3)
+    right.axhline(threshold, color="grey", linestyle="--", linewidth=1)
+    right.set_xlabel("iteration (0: initial pose)")
+    right.set_ylabel("ADD(-S) / diameter")
+    right.set_ylim(bottom=0)
+    right.grid(alpha=0.3)
+    fig.tight_layout()
+    return figure_to_array(fig)

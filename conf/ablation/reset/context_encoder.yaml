@@ -1,5 +1,6 @@
 # @package _global_
-# Clears model.context_encoder so that an ablation can put a different encoder in its place
+# Clears model.field.context_encoder so that an ablation can put a different encoder in its place
 # (a dictionary merged onto the 3D encoder's would keep that encoder's keys).
 model:
-  context_encoder: null
+  field:
+    context_encoder: null

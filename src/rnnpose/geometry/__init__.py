@@ -2,7 +2,7 @@
 
 from .camera import Camera
 from .crops import crop_affine, crop_camera, crop_image, zoom_in_window
-from .fields import field_to_flow, flow_to_field, pixel_grid, pose_induced_field
+from .fields import field_to_flow, flow_to_field, ground_truth_flow, pixel_grid, pose_induced_field
 from .perturb import DEEPIM_TRAIN, PAPER_ROBUST, PoseNoise, perturb_pose, sample_pose_noise
 from .pose import Pose
 from .se3 import (
@@ -29,6 +29,7 @@ __all__ = [
     "zoom_in_window",
     "field_to_flow",
     "flow_to_field",
+    "ground_truth_flow",
     "pixel_grid",
     "pose_induced_field",
     "DEEPIM_TRAIN",

@@ -22,7 +22,7 @@ from torch import Tensor
 from .camera import Camera
 from .pose import Pose
 
-__all__ = ["zoom_in_window", "crop_camera", "crop_affine", "crop_image"]
+__all__ = ["zoom_in_window", "zoom_in_windows", "crop_camera", "crop_affine", "crop_image", "observed_patch"]
 
 
 def _out_hw(out_size: int | tuple[int, int]) -> tuple[int, int]:
@@ -59,26 +59,47 @@ def zoom_in_window(
         ``box B x 4`` (x0, y0, x1, y1) in the slicing convention of this module, centred on the
         bounding box of the points in front of the camera (points off-image still count).
     Raises:
-        ValueError: a sample has no point in front of the camera, or its window is below ``min_size``.
+        ValueError: a sample has no point in front of the camera, or its window is below ``min_size``
+            (:func:`zoom_in_windows` marks such samples instead).
     """
+    box, front, large = _windows(T_m2c, camera, points, padding, min_size)
+    if not front.all():
+        idx = torch.nonzero(~front.reshape(-1))[:, 0].tolist()
+        raise ValueError(f"object fully behind the camera (no point with z > {camera.eps}) for sample(s) {idx}")
+    if not large.all():
+        idx = torch.nonzero(~large.reshape(-1))[:, 0].tolist()
+        raise ValueError(f"degenerate zoom-in window (side < {min_size} px) for sample(s) {idx}")
+    return box
+
+
+def zoom_in_windows(
+    T_m2c: Pose, camera: Camera, points: Tensor, padding: float = 0.1, min_size: float = 1.0
+) -> tuple[Tensor, Tensor]:
+    """:func:`zoom_in_window` for batches with unusable samples: ``(box B x 4, valid B)``.
+
+    A sample with no model point in front of the camera, a non-finite pose or a window below
+    ``min_size`` is not valid; its box is a placeholder (a unit window at the origin) to keep
+    the batch together.
+    """
+    box, front, large = _windows(T_m2c, camera, points, padding, min_size)
+    valid = front & large
+    placeholder = torch.tensor([0.0, 0.0, 1.0, 1.0], dtype=box.dtype, device=box.device)
+    return torch.where(valid[..., None], box, placeholder), valid
+
+
+def _windows(T_m2c: Pose, camera: Camera, points: Tensor, padding: float, min_size: float):
     p3d = T_m2c.transform(points)  # B x N x 3
     p2d, _ = camera.project(p3d)
-    front = p3d[..., 2] > camera.eps  # B x N
-    none = ~front.any(-1)
-    if none.any():
-        idx = torch.nonzero(none.reshape(-1))[:, 0].tolist()
-        raise ValueError(f"object fully behind the camera (no point with z > {camera.eps}) for sample(s) {idx}")
+    front = p3d[..., 2] > camera.eps  # B x N (False for NaN)
     inf = torch.tensor(float("inf"), dtype=p2d.dtype, device=p2d.device)
     lo = torch.where(front[..., None], p2d, inf).amin(-2)  # B x 2
     hi = torch.where(front[..., None], p2d, -inf).amax(-2)
     centre = (lo + hi) / 2
     side = (hi - lo).amax(-1) * (1 + 2 * padding)  # B
-    small = ~(side >= min_size)
-    if small.any():
-        idx = torch.nonzero(small.reshape(-1))[:, 0].tolist()
-        raise ValueError(f"degenerate zoom-in window (side < {min_size} px) for sample(s) {idx}")
     top_left = centre - side[..., None] / 2 + 0.5  # continuous extent [x0 - 0.5, x1 - 0.5]
-    return torch.cat([top_left, top_left + side[..., None]], -1)
+    box = torch.cat([top_left, top_left + side[..., None]], -1)
+    large = (side >= min_size) & torch.isfinite(box).all(-1)
+    return box, front.any(-1), large
 
 
 def crop_camera(camera: Camera, box: Tensor, out_size: int | tuple[int, int]) -> Camera:
@@ -125,3 +146,23 @@ def crop_image(
     M = crop_affine(box.to(image.dtype), (H, W))
     patch = warp_affine(image, M, dsize=(H, W), mode=mode, padding_mode=padding_mode, align_corners=True)
     return patch, crop_camera(camera, box, (H, W))
+
+
+def observed_patch(
+    image: Tensor, camera: Camera, T_init: Pose, points: Tensor, size: int, padding: float = 0.5
+) -> tuple[Tensor, Camera, Tensor]:
+    """The observed patch a refinement starts from: the square window around the model points
+    projected at the initial pose, padded, cut out of the full frame and resized.
+
+    Args:
+        image: ``B x 3 x H x W`` full frames; camera: their cameras (batch ``B``).
+        T_init: initial poses (batch ``B``); points: ``B x N x 3`` model points (metres).
+        size: P, the patch side; padding: window padding (see :func:`zoom_in_window`).
+    Returns:
+        ``(patch B x 3 x P x P, patch camera, box B x 4)``.
+    Raises:
+        ValueError: a sample's object is behind the camera or its window is degenerate.
+    """
+    box = zoom_in_window(T_init, camera, points, padding=padding)
+    patch, patch_camera = crop_image(image, camera, box, size)
+    return patch, patch_camera, box

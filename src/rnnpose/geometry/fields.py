@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from .camera import Camera
     from .pose import Pose
 
-__all__ = ["pixel_grid", "pose_induced_field", "field_to_flow", "flow_to_field"]
+__all__ = ["pixel_grid", "pose_induced_field", "ground_truth_flow", "field_to_flow", "flow_to_field"]
 
 
 def pixel_grid(H: int, W: int, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
@@ -56,6 +56,18 @@ def pose_induced_field(
     if require_inside:
         valid = valid & inside.unflatten(-1, (H, W))
     return corr.unflatten(-2, (H, W)), valid
+
+
+def ground_truth_flow(depth_ref: Tensor, camera: "Camera", T_ref: "Pose", T_gt: "Pose") -> tuple[Tensor, Tensor]:
+    """The field of Eq. 1 under the true pose, as a flow: ``flow_gt B x 2 x S x S`` and ``valid B x S x S``.
+
+    ``pi(T_gt T_ref^-1 X_ref) - x`` at every reference pixel with depth (zero elsewhere): what
+    the oracle feeds the solver and what L_corr supervises the estimated fields with.
+    """
+    corr, valid = pose_induced_field(depth_ref, camera, T_gt @ T_ref.inv())  # B x S x S x 2
+    grid = pixel_grid(*depth_ref.shape[-2:], dtype=corr.dtype, device=corr.device)
+    flow = torch.where(valid[..., None], corr - grid, 0).permute(0, 3, 1, 2)
+    return flow, valid
 
 
 def field_to_flow(corr: Tensor) -> Tensor:

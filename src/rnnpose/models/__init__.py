@@ -1,6 +1,13 @@
-"""The RNNPose network (plain PyTorch: no Lightning, Hydra or wandb)."""
+"""The RNNPose network (plain PyTorch: no Lightning, Hydra or wandb): the refinement loop and
+its field estimators."""
 
+from .classical_flow import DISField
+from .field import CycleField, Field, FieldEstimator, FixedField, ReferenceView
+from .loop import GradientMode, RefinementLoop
+from .oracle_field import OracleField
 from .outputs import CycleOutput, IterationOutput, RefinerOutput
-from .rnnpose import ContextMode, FlowSource, ObjectFeatures, RNNPose
+from .recurrent_field import ContextMode, ObjectFeatures, RecurrentField
 
-__all__ = ["ContextMode", "CycleOutput", "FlowSource", "IterationOutput", "ObjectFeatures", "RefinerOutput", "RNNPose"]
+__all__ = ["ContextMode", "CycleField", "CycleOutput", "DISField", "Field", "FieldEstimator", "FixedField",
+           "GradientMode", "IterationOutput", "ObjectFeatures", "OracleField", "RecurrentField", "RefinementLoop",
+           "RefinerOutput", "ReferenceView"]

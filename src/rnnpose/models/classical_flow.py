@@ -1,7 +1,8 @@
 """A classical correspondence field: OpenCV's DIS dense optical flow (Kroeger et al., ECCV 2016).
 
-The `classical` baseline of the refiner: the same crops, solver and rendering cycles as RNNPose,
-with the flow from rendered to observed crop computed by DIS instead of the recurrent network.
+`DISField` is the `classical` baseline of the refiner: the same crops, solver and rendering
+cycles as RNNPose, with the flow from rendered to observed crop computed by DIS once per cycle
+instead of by the recurrent network, every foreground pixel weighted equally.
 """
 
 from __future__ import annotations
@@ -10,6 +11,11 @@ import cv2
 import numpy as np
 import torch
 from torch import Tensor
+
+from rnnpose.geometry import Pose
+from rnnpose.objects.batch import ObjectBatch
+
+from .field import Field, FieldEstimator, FixedField, ReferenceView
 
 _PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
@@ -37,3 +43,16 @@ def dis_flow(reference: Tensor, observed: Tensor, preset: str = "medium") -> Ten
     flows = [dis.calc(_gray(ref), _gray(obs), None) for ref, obs in zip(reference, observed)]  # H x W x 2 each
     flow = torch.from_numpy(np.stack(flows)).permute(0, 3, 1, 2)  # B x 2 x H x W
     return flow.to(device=reference.device, dtype=reference.dtype)
+
+
+class DISField(FieldEstimator):
+    """OpenCV DIS flow from the reference render to the observed crop (`preset`: ultrafast, fast, medium)."""
+
+    def __init__(self, preset: str = "medium") -> None:
+        super().__init__()
+        if preset not in _PRESETS:
+            raise ValueError(f"unknown DIS preset {preset!r}; choose from {sorted(_PRESETS)}")
+        self.preset = preset
+
+    def begin(self, view: ReferenceView, objects: ObjectBatch, features, T_target: Pose | None) -> FixedField:
+        return FixedField(Field.of(view, dis_flow(view.render_rgb, view.image, self.preset)))

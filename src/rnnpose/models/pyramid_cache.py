@@ -3,32 +3,22 @@
 The KPConv networks recompute their features at every step (their weights change), but the
 levels and neighbourhoods they run on depend on the object's points alone. `PyramidCache`
 builds each object's pyramid the first time it is seen and assembles batches from the stored
-ones. Objects are recognised by a digest of their points taken on the host, so a lookup never
-waits for the device; points that live on an accelerator are not cached (built as before).
+ones. Objects are recognised by their `ObjectBatch.keys` (digests of the host points taken when
+the registry was built), so a lookup never waits for the device.
 """
 
 from __future__ import annotations
 
-import hashlib
 from collections import OrderedDict
-from collections.abc import Sequence
 
 import torch
 
 from rnnpose.models.kpconv_unet import ObjectPointNet, PointPyramid
-
-
-def points_digest(points: torch.Tensor, diameter: float) -> bytes | None:
-    """A key for an `N x 3` cloud and its diameter; None for points not in host memory."""
-    if points.device.type != "cpu":
-        return None
-    data = points.detach().contiguous().numpy().tobytes()
-    return hashlib.blake2b(data + repr((tuple(points.shape), str(points.dtype), float(diameter))).encode(),
-                           digest_size=16).digest()
+from rnnpose.objects.batch import ObjectBatch
 
 
 class PyramidCache:
-    """Single-object pyramids keyed by (network settings, points digest, device, dtype).
+    """Single-object pyramids keyed by (network settings, object key, device, dtype).
 
     Args:
         max_items: pyramids kept; the least recently used goes first. A 2048-point object costs
@@ -46,28 +36,19 @@ class PyramidCache:
     def clear(self) -> None:
         self._items.clear()
 
-    def batch(self, net: ObjectPointNet, host_points: Sequence[torch.Tensor], diameters: Sequence[float],
-              device: torch.device, dtype: torch.dtype,
-              digests: Sequence[bytes | None] | None = None) -> PointPyramid | None:
-        """The pyramid of B objects for `net`: their host points (`N x 3` each, metres) and diameters.
-
-        `digests`: their `points_digest`, when the caller serves several networks (computed here if
-        None). Returns None when some object cannot be keyed (points not on the host): build it directly.
-        """
-        if digests is None:
-            digests = [points_digest(p, d) for p, d in zip(host_points, diameters, strict=True)]
-        if any(d is None for d in digests):
-            return None
+    def batch(self, net: ObjectPointNet, objects: ObjectBatch) -> PointPyramid:
+        """The pyramid of the B objects for `net`, on the device and in the dtype of `objects.points`."""
+        device, dtype = objects.points.device, objects.points.dtype
         pyramids = []
-        for points, diameter, digest in zip(host_points, diameters, digests, strict=True):
-            key = (net.pyramid_settings, digest, str(device), dtype)
-            pyramid = self._items.get(key)
+        for model, key in zip(objects.models, objects.keys, strict=True):
+            item = (net.pyramid_settings, key, str(device), dtype)
+            pyramid = self._items.get(item)
             if pyramid is None:
-                p = points.to(device=device, dtype=dtype)[None]
-                pyramid = net.build_object_pyramid(p, torch.tensor([diameter], device=device, dtype=dtype))
-                self._items[key] = pyramid
+                points = model.points.to(device=device, dtype=dtype)[None]
+                pyramid = net.build_object_pyramid(points, torch.tensor([model.diameter], device=device, dtype=dtype))
+                self._items[item] = pyramid
                 while len(self._items) > self.max_items:
                     self._items.popitem(last=False)
-            self._items.move_to_end(key)
+            self._items.move_to_end(item)
             pyramids.append(pyramid)
         return PointPyramid.cat(pyramids)

@@ -6,6 +6,7 @@ from collections.abc import Iterable, Iterator, Sequence
 
 import torch
 
+from rnnpose.objects.batch import ObjectBatch, object_key
 from rnnpose.objects.model import ObjectModel
 
 
@@ -32,6 +33,7 @@ class ObjectRegistry(Sequence[ObjectModel]):
         self._points = torch.stack([o.points for o in self._objects])  # num_obj x N x 3
         self._diameters = torch.tensor([o.diameter for o in self._objects], dtype=torch.float32)
         self._symmetric = torch.tensor([o.symmetric for o in self._objects], dtype=torch.bool)
+        self._keys = tuple(object_key(o) for o in self._objects)
 
     def __len__(self) -> int:
         return len(self._objects)
@@ -46,6 +48,15 @@ class ObjectRegistry(Sequence[ObjectModel]):
 
     def __repr__(self) -> str:
         return f"ObjectRegistry({list(self.names)}, num_points={self.num_points})"
+
+    def batch(self, obj_index: torch.Tensor | Sequence[int]) -> ObjectBatch:
+        """The objects of a batch, `obj_index` (`B`) into this registry, on the host."""
+        index = torch.as_tensor(obj_index).detach().to("cpu", torch.long).reshape(-1)
+        if len(index) and not (0 <= int(index.min()) and int(index.max()) < len(self)):
+            raise IndexError(f"obj_index {index.tolist()} out of range for a registry of {len(self)} objects")
+        positions = index.tolist()
+        return ObjectBatch.of([self._objects[i] for i in positions], index=index,
+                              keys=tuple(self._keys[i] for i in positions))
 
     @property
     def names(self) -> list[str]:
@@ -94,17 +105,3 @@ class ObjectRegistry(Sequence[ObjectModel]):
         """Per object `S x 4 x 4` symmetry transformations (identity included), or None."""
         return [o.symmetries for o in self._objects]
 
-
-def stack_symmetries(objects: Sequence[ObjectModel]) -> tuple[torch.Tensor, torch.Tensor]:
-    """The symmetries of B objects, padded: `B x S x 4 x 4` and a `B x S` validity mask.
-
-    An object without symmetries contributes the identity alone.
-    """
-    sets = [obj.symmetries if obj.symmetries is not None else torch.eye(4)[None] for obj in objects]
-    S = max(len(s) for s in sets)
-    stacked = torch.eye(4).repeat(len(sets), S, 1, 1)
-    valid = torch.zeros(len(sets), S, dtype=torch.bool)
-    for i, s in enumerate(sets):
-        stacked[i, : len(s)] = s
-        valid[i, : len(s)] = True
-    return stacked, valid

@@ -15,6 +15,8 @@ of producing NaNs. Gradients flow to the field and the weights through the unrol
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor
 
@@ -23,7 +25,22 @@ from ..geometry.pose import Pose
 from ..geometry.se3 import transform_jacobian
 from .damping import Damping
 
-__all__ = ["residuals_and_jacobians", "build_system", "damped_step", "solve"]
+__all__ = ["SolverInfo", "residuals_and_jacobians", "build_system", "damped_step", "solve"]
+
+
+@dataclass
+class SolverInfo:
+    """What one `solve` did, per sample (batch B), all without gradient.
+
+    cost: `B x num_steps` weighted cost of Eq. 4 at the pose each step linearised at (the cost
+    before the step); accepted: `B x num_steps` bool, the step was applied; failed: `B` bool,
+    too few usable points, a non-finite input on a used point, or a step whose system could not
+    be solved (that step left the pose unchanged).
+    """
+
+    cost: Tensor
+    accepted: Tensor
+    failed: Tensor
 
 
 def residuals_and_jacobians(
@@ -108,7 +125,7 @@ def solve(
     mask: Tensor | None = None,
     min_points: int = 3,
     compute_dtype: torch.dtype = torch.float64,
-) -> tuple[Pose, Tensor]:
+) -> tuple[Pose, SolverInfo]:
     """Unrolled weighted LM for the reference-to-target pose (Eq. 5-6).
 
     Args:
@@ -123,9 +140,8 @@ def solve(
         min_points: samples with fewer points of positive weight are not solved.
         compute_dtype: precision of the whole iteration (residuals, poses, normal equations).
     Returns:
-        ``T_delta`` (input dtype, batch ``B``) and ``failed B``: fewer than ``min_points`` usable
-        points, a non-finite input on a used point (the sample is not solved), or a step whose
-        system could not be solved (that step left the pose unchanged).
+        ``T_delta`` (input dtype, batch ``B``) and a :class:`SolverInfo` (cost per step, accepted
+        steps, ``failed``).
     """
     if target.shape[-1] != 2 or points.shape[-1] != 3 or target.shape[:-1] != points.shape[:-1]:
         raise ValueError(
@@ -151,10 +167,12 @@ def solve(
     enough = (w > 0).sum(-1) >= min_points
     failed = ~enough | bad_input
     mu = damping.initial_mu(batch, compute_dtype, target.device)
+    costs, accepted = [], []
     for _ in range(num_steps):
         # 1. linearise at the current pose; points behind the camera drop out of this step
         r, J, front = residuals_and_jacobians(target, points, cam, T, return_valid=True)
         w_step = torch.where(front, w, 0)
+        costs.append(_weighted_cost(r.detach(), w_step.detach()))
         H, g = build_system(J, r, w_step)
         # 2. damped Gauss-Newton increment (Eq. 6), delta = 0 where the sample is not solvable
         delta, step_failed = damped_step(H, g, damping.diagonal(H, mu.to(H.dtype)))
@@ -168,10 +186,15 @@ def solve(
             front_new = p_new[..., 2] > cam.eps
             cost_new = _weighted_cost(target - cam.project(p_new)[0], torch.where(front_new, w, 0))
             lost = ((w_step > 0) & ~front_new).any(-1)
-            accept = (cost_new <= _weighted_cost(r, w_step)) & ~lost & ~step_failed
+            accept = (cost_new <= costs[-1]) & ~lost & ~step_failed
             T = Pose(torch.where(accept[..., None], T_new.data, T.data))
             mu = damping.update_mu(mu, accept)
         else:
+            accept = ~step_failed
             T = T_new
+        accepted.append(accept.detach())
         failed = failed | step_failed
-    return T.to(out_dtype), failed
+    empty = target.new_zeros((*batch, 0))
+    info = SolverInfo(cost=torch.stack(costs, -1) if costs else empty,
+                      accepted=torch.stack(accepted, -1) if accepted else empty.bool(), failed=failed)
+    return T.to(out_dtype), info

@@ -1,3 +1,6 @@
+"""The refinement loop and its field estimators: structure, gradients, the oracle's exactness,
+the ablations, the losses."""
+
 import pytest
 import torch
 from hydra import compose, initialize_config_module
@@ -10,15 +13,15 @@ from rnnpose.geometry import Pose
 from rnnpose.geometry.perturb import PAPER_ROBUST
 from rnnpose.losses import RNNPoseLoss, correspondence_loss, model_alignment_loss
 from rnnpose.metrics import add_s_error
+from rnnpose.models import DISField, GradientMode, OracleField, RecurrentField, RefinementLoop
 from rnnpose.models.classical_flow import dis_flow
-from rnnpose.models.rnnpose import RNNPose
 from rnnpose.objects import builtin_objects
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
 TINY = ["model.crop_size=64", "model.num_cycles=1", "model.num_iterations=2"]
 
 
-def build(name: str = "rnnpose_small", overrides=()) -> RNNPose:
+def build(name: str = "rnnpose_small", overrides=()) -> RefinementLoop:
     with initialize_config_module("rnnpose.conf", version_base="1.3"):
         cfg = compose(config_name=None, overrides=[f"+model={name}", *overrides])
     return instantiate(cfg.model)
@@ -41,16 +44,13 @@ def batch(objects):
 
 
 def run(model, batch, objects, renderer, **kwargs):
-    objs = [objects[int(i)] for i in batch["obj_index"]]
+    objs = objects.batch(batch["obj_index"])
     return model(batch["image"], batch["K"], batch["T_init"], objs, renderer, **kwargs), objs
 
 
 def loss_of(output, batch, objs, **weights):
-    points = torch.stack([o.points for o in objs])
-    diameter = torch.tensor([o.diameter for o in objs])
-    symmetric = torch.tensor([o.symmetric for o in objs])
-    return RNNPoseLoss(**weights)(output, Pose.from_4x4(batch["T_gt"]), points, diameter, symmetric, batch["K"],
-                                  batch["depth_gt"], batch["mask_gt"])
+    return RNNPoseLoss(**weights)(output, objs, Pose.from_4x4(batch["T_gt"]), batch["K"], batch["depth_gt"],
+                                  batch["mask_gt"])
 
 
 @pytest.mark.parametrize("name", ["rnnpose", "rnnpose_small"])
@@ -59,6 +59,7 @@ def test_configs_build_the_paper_and_small_networks(name):
     params = sum(p.numel() for p in model.parameters())
     assert (params > 10e6) if name == "rnnpose" else (params < 3e6)
     assert model.num_cycles * model.num_iterations == (12 if name == "rnnpose" else 6)
+    assert isinstance(model.field, RecurrentField) and model.gradient_mode is GradientMode.PER_ITERATION
 
 
 def test_prediction_structure(batch, objects, renderer):
@@ -72,7 +73,9 @@ def test_prediction_structure(batch, objects, renderer):
             assert it.flow.shape == (4, 2, 64, 64) and it.weights.shape == (4, 32, 32)  # solver_stride 2
             assert float(it.weights.detach().min()) >= 0 and float(it.weights.detach().max()) <= 1
             assert torch.isfinite(it.T_m2c.data).all()
+            assert it.solver.cost.shape == (4, model.lm_steps) and it.solver.accepted.shape == (4, model.lm_steps)
     assert len(out.poses) == 4 and torch.equal(out.T_final.data, out.poses[-1].data)
+    assert out.usable.all() and not out.failed.any()
     assert torch.equal(out.cycles[1].T_ref.data, out.cycles[0].iterations[-1].T_m2c.detach().data)
 
 
@@ -89,9 +92,10 @@ def test_gradients_reach_every_learned_part(batch, objects, renderer):
     out, objs = run(model, batch, objects, renderer)
     total, _ = loss_of(out, batch, objs, w_corr=0.0, w_desc=0.0)
     total.mean().backward()
-    assert model.similarity.raw_sigma.grad.abs() > 0
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.descriptor_2d.parameters())
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.context_encoder.parameters())
+    field = model.field
+    assert field.similarity.raw_sigma.grad.abs() > 0
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in field.descriptor_2d.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in field.context_encoder.parameters())
 
 
 def test_samples_do_not_interact(batch, objects, renderer):
@@ -105,32 +109,30 @@ def test_samples_do_not_interact(batch, objects, renderer):
 
 def test_precomputed_object_features_give_the_same_result(batch, objects, renderer):
     model = build(overrides=TINY).eval()
-    objs = [objects[int(i)] for i in batch["obj_index"]]
-    points = torch.stack([o.points for o in objs])
-    diameter = torch.tensor([o.diameter for o in objs])
     with torch.no_grad():
-        features = model.encode_objects(points, diameter)
-        a, _ = run(model, batch, objects, renderer, object_features=features)
+        features = model.field.encode_objects(objects.batch(batch["obj_index"]))
+        a, _ = run(model, batch, objects, renderer, features=features)
         b, _ = run(model, batch, objects, renderer)
     assert torch.allclose(a.T_final.data, b.T_final.data, atol=1e-6)
 
 
 @pytest.mark.parametrize("overrides", [
-    ["model.rectify=false"],
-    ["model.similarity.disabled=true", "model.descriptor_3d=null", "model.descriptor_2d=null"],
-    ["model.context_mode=none", "model.context_dim=0", "model.context_encoder=null"],
-    ["model.context_mode=2d", "model.context_encoder._target_=rnnpose.models.encoder.ContextEncoder2D",
-     "+model.context_encoder.hidden_dim=64", "+model.context_encoder.context_dim=64",
-     "~model.context_encoder.out_dim", "~model.context_encoder.scale", "~model.context_encoder.widths",
-     "~model.context_encoder.subsampling",
-     "+model.context_encoder.channels=[32,48,64]"],
+    ["model.field.rectify=false"],
+    ["model.gradient_mode=through_cycle"],
+    ["model.field.similarity.disabled=true", "model.field.descriptor_3d=null", "model.field.descriptor_2d=null"],
+    ["model.field.context_mode=none", "model.field.update_block.context_dim=0", "model.field.context_encoder=null"],
+    ["model.field.context_mode=2d", "model.field.context_encoder._target_=rnnpose.models.encoder.ContextEncoder2D",
+     "+model.field.context_encoder.hidden_dim=64", "+model.field.context_encoder.context_dim=64",
+     "~model.field.context_encoder.out_dim", "~model.field.context_encoder.scale",
+     "~model.field.context_encoder.widths", "~model.field.context_encoder.subsampling",
+     "+model.field.context_encoder.channels=[32,48,64]"],
 ])
 def test_ablation_variants_run(overrides, batch, objects, renderer):
     model = build(overrides=TINY + overrides)
     out, objs = run(model, batch, objects, renderer)
     total, _ = loss_of(out, batch, objs)
     total.mean().backward()
-    if model.similarity.disabled:
+    if model.field.similarity.disabled:
         it = out.cycles[0].iterations[0]
         assert torch.equal(it.weights, out.cycles[0].render_mask[:, ::2, ::2].float())
 
@@ -139,12 +141,12 @@ def test_oracle_recovers_the_true_pose_from_robustness_noise(objects, renderer):
     """The geometric core is exact: with the true field, ADD(-S) < 0.02d on >= 99% of samples."""
     dataset = SyntheticPoseDataset(objects, renderer, length=100, split="test", noise=PAPER_ROBUST, patch_size=256,
                                    occlusion=None)
-    oracle = RNNPose(image_encoder=None, update_block=None, flow_source="oracle", crop_size=128)
+    oracle = RefinementLoop(field=OracleField(), crop_size=128)
     errors, diameters = [], []
     loader = torch.utils.data.DataLoader(dataset, batch_size=20)
     for b in loader:
         out, objs = run(oracle, b, objects, renderer, T_gt=b["T_gt"])
-        for i, obj in enumerate(objs):
+        for i, obj in enumerate(objs.models):
             errors.append(float(add_s_error(out.T_final.matrix()[i:i + 1].double(), b["T_gt"][i:i + 1].double(),
                                             obj.eval_points.double(), obj.symmetric)))
             diameters.append(obj.diameter)
@@ -153,15 +155,38 @@ def test_oracle_recovers_the_true_pose_from_robustness_noise(objects, renderer):
 
 
 def test_oracle_and_bad_inputs_fail_clearly(batch, objects, renderer):
-    oracle = RNNPose(image_encoder=None, update_block=None, flow_source="oracle", crop_size=64)
+    oracle = RefinementLoop(field=OracleField(), crop_size=64)
     with pytest.raises(ValueError, match="needs T_gt"):
         run(oracle, batch, objects, renderer)
     with pytest.raises(ValueError, match="multiple of 8"):
-        RNNPose(image_encoder=None, update_block=None, flow_source="oracle", crop_size=60)
+        RefinementLoop(field=OracleField(), crop_size=60)
+    with pytest.raises(ValueError, match="num_cycles"):
+        RefinementLoop(field=OracleField(), num_cycles=0)
     with pytest.raises(InstantiationException, match="correlation"):
-        build(overrides=["model.update_block.corr_channels=100"])
-    with pytest.raises(ValueError, match="image_encoder"):
-        RNNPose(image_encoder=None, update_block=None)
+        build(overrides=["model.field.update_block.corr_channels=100"])
+    with pytest.raises(InstantiationException, match="context_dim=0"):
+        build(overrides=["model.field.context_mode=none", "model.field.context_encoder=null"])
+    with pytest.raises(TypeError, match="image_encoder"):
+        RecurrentField()
+
+
+def test_an_unusable_sample_fails_alone(batch, objects, renderer):
+    """A NaN initial pose or one behind the camera fails its sample; the others refine as before."""
+    oracle = RefinementLoop(field=OracleField(), crop_size=64, num_cycles=1, num_iterations=2)
+    good, _ = run(oracle, batch, objects, renderer, T_gt=batch["T_gt"])
+    broken = dict(batch, T_init=batch["T_init"].clone())
+    broken["T_init"][1, 0, 3] = float("nan")
+    broken["T_init"][2, 2, 3] = -1.0  # behind the camera
+    out, _ = run(oracle, broken, objects, renderer, T_gt=batch["T_gt"])
+    assert out.failed.tolist() == [False, True, True, False] and out.usable.tolist() == [True, False, False, True]
+    for b in (0, 3):
+        assert torch.allclose(out.T_final.data[b], good.T_final.data[b], atol=1e-5)
+
+
+def test_dis_field_estimator_moves_the_pose(batch, objects, renderer):
+    loop = RefinementLoop(field=DISField("fast"), crop_size=64, num_cycles=1, num_iterations=1)
+    out, _ = run(loop, batch, objects, renderer)
+    assert not torch.equal(out.T_final.data, Pose.from_4x4(batch["T_init"]).data)
 
 
 def test_classical_flow_finds_a_shift():

@@ -1,0 +1,238 @@
+"""python -m rnnpose.refine: refine the poses of a coarse estimator with any refiner.
+
+BOP mode: a BOP dataset folder and a results CSV of initial poses in, a BOP results CSV out.
+
+    python -m rnnpose.refine refiner=oracle data=lmo_sample output=refined.csv
+    python -m rnnpose.refine refiner=learned ckpt_path=best.ckpt data=lmo_sample data.init_poses=my.csv output=refined.csv
+
+Single mode: one image, its camera (BOP `camera.json`, or a `scene_camera.json` entry), a mesh and
+an initial pose (a JSON 4 x 4 in metres, or a BOP row / `cam_R_m2c`, `cam_t_m2c` in mm) in; the
+refined pose as JSON and an overlay PNG beside it out.
+
+    python -m rnnpose.refine refiner=learned ckpt_path=best.ckpt image=rgb.png camera=camera.json \\
+        mesh=obj.ply init=pose.json output=refined.json
+
+The output CSV has the BOP columns `scene_id,im_id,obj_id,score,R,t,time` (R row-major, t in mm,
+score the initial estimate's, time the seconds spent on the image). The rule for failures, the one
+`rnnpose.evaluate` applies: an instance whose refinement failed (and a row whose initial pose is
+rejected) has no estimate, so its row is left out (the BOP toolkit then counts it as missed).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see rnnpose.train
+
+import csv  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+import numpy as np  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+from PIL import Image  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
+from rnnpose.hydra_utils import build_refiner, select_device  # noqa: E402
+from rnnpose.objects import (  # noqa: E402
+    BopEstimate,
+    best_estimates,
+    bop_object_id,
+    bop_object_name,
+    load_bop_models,
+    pose_from_bop,
+    read_bop_results,
+    read_scene_camera,
+    read_scene_gt,
+)
+from rnnpose.objects.bop import MM_TO_M  # noqa: E402
+from rnnpose.refiner import Refiner, RefineResult  # noqa: E402
+
+log = logging.getLogger(__name__)
+BOP_COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
+
+
+# --- BOP mode -------------------------------------------------------------------------------
+def refine_bop(refiner: Refiner, root: Path, split: str, init_poses: Path, output: Path, *,
+               hypotheses: str = "best", batch_size: int = 8) -> dict:
+    """Refine the rows of `init_poses` on the images of `root/split`; write the BOP CSV `output`.
+
+    `hypotheses`: `best` (the highest-score valid row per image and object) or `all` (every
+    valid row). Returns counts: rows read, refined, failed, rejected.
+    """
+    if hypotheses not in ("best", "all"):
+        raise ValueError(f"hypotheses must be 'best' or 'all', got {hypotheses!r}")
+    results = read_bop_results(init_poses)
+    rows = list(best_estimates(results.estimates).values()) if hypotheses == "best" else list(results.estimates)
+    known = {bop_object_id(name) for name in refiner.objects.names}
+    unknown = sorted({r.obj_id for r in rows} - known)
+    if unknown:
+        log.warning("%s: rows of objects %s have no model in the dataset; left out", init_poses, unknown)
+    by_image: dict[tuple[int, int], list[BopEstimate]] = defaultdict(list)
+    for row in rows:
+        if row.obj_id in known:
+            by_image[(row.scene_id, row.im_id)].append(row)
+    if not by_image:
+        raise ValueError(f"{init_poses}: no row to refine (read {results.rows_read}, rejected {len(results.rejected)})")
+    split_dir = Path(root) / split
+    cameras, gts = {}, {}
+    written, failed = [], 0
+    for scene_id, im_id in tqdm(sorted(by_image), desc=f"refining ({refiner.name})", unit="image"):
+        scene = split_dir / f"{scene_id:06d}"
+        if scene_id not in cameras:
+            cameras[scene_id] = read_scene_camera(scene / "scene_camera.json")
+            if refiner.loop is not None and refiner.loop.field.uses_ground_truth:
+                gts[scene_id] = read_scene_gt(scene / "scene_gt.json")
+        if im_id not in cameras[scene_id]:
+            raise KeyError(f"{scene}/scene_camera.json has no camera for image {im_id}")
+        rgb = _read_rgb(scene / "rgb", im_id)
+        todo = by_image[(scene_id, im_id)]
+        start = time.perf_counter()
+        refined: list[RefineResult] = []
+        for i in range(0, len(todo), batch_size):
+            chunk = todo[i:i + batch_size]
+            T_gts = None
+            if gts:
+                T_gts = [_ground_truth(gts[scene_id], im_id, r.obj_id, scene) for r in chunk]
+            refined += refiner.refine_batch([rgb] * len(chunk), [cameras[scene_id][im_id]] * len(chunk),
+                                            [r.T_m2c for r in chunk], [bop_object_name(r.obj_id) for r in chunk],
+                                            T_gts=T_gts)
+        seconds = time.perf_counter() - start
+        for row, result in zip(todo, refined):
+            if result.failed:
+                failed += 1
+                log.warning("scene %d, image %d, object %d: refinement failed; row left out", scene_id, im_id,
+                            row.obj_id)
+                continue
+            written.append((row, result.T_m2c, seconds))
+    write_bop_csv(output, written)
+    counts = {"rows_read": results.rows_read, "rejected": len(results.rejected), "refined": len(written),
+              "failed": failed}
+    log.info("%s: %d rows read, %d rejected, %d refined, %d failed (left out); wrote %s", init_poses,
+             counts["rows_read"], counts["rejected"], counts["refined"], failed, output)
+    return counts
+
+
+def write_bop_csv(path: Path, rows: list[tuple[BopEstimate, np.ndarray, float]]) -> Path:
+    """A BOP results CSV of `(initial row, refined 4 x 4 pose in metres, seconds of its image)`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(BOP_COLUMNS)
+        for row, T, seconds in rows:
+            R = " ".join(f"{v:.12g}" for v in T[:3, :3].reshape(-1))
+            t = " ".join(f"{v / MM_TO_M:.9g}" for v in T[:3, 3])
+            writer.writerow([row.scene_id, row.im_id, row.obj_id, f"{row.score:.6g}", R, t, f"{seconds:.4f}"])
+    return path
+
+
+def _read_rgb(folder: Path, im_id: int) -> np.ndarray:
+    for suffix in (".png", ".jpg", ".jpeg"):
+        path = folder / f"{im_id:06d}{suffix}"
+        if path.is_file():
+            return np.asarray(Image.open(path).convert("RGB"))
+    raise FileNotFoundError(f"image {im_id} not found in {folder} (expected {im_id:06d}.png or .jpg)")
+
+
+def _ground_truth(scene_gt: dict, im_id: int, obj_id: int, scene: Path) -> np.ndarray:
+    instances = [g for g in scene_gt.get(im_id, []) if g.obj_id == obj_id]
+    if len(instances) != 1:
+        raise ValueError(f"{scene}/scene_gt.json: image {im_id} has {len(instances)} instances of object {obj_id}; "
+                         "the oracle needs exactly one")
+    return instances[0].T_m2c
+
+
+# --- single mode ----------------------------------------------------------------------------
+def read_camera(path: Path) -> np.ndarray:
+    """K (3 x 3) from a BOP `camera.json` (`fx, fy, cx, cy`) or a `scene_camera.json` entry (`cam_K`)."""
+    data = json.loads(Path(path).read_text())
+    if "cam_K" in data:
+        return np.asarray(data["cam_K"], dtype=np.float64).reshape(3, 3)
+    try:
+        return np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], dtype=np.float64)
+    except KeyError as err:
+        raise ValueError(f"{path}: not a BOP camera file (needs fx, fy, cx, cy or cam_K; missing {err})") from None
+
+
+def read_init_pose(path: Path) -> np.ndarray:
+    """An initial pose: JSON 4 x 4 in metres (a list, or {"T_m2c": ...}), a BOP pose in mm (JSON with
+    `cam_R_m2c`/`cam_t_m2c` or `R`/`t`), or a one-row BOP results CSV (mm)."""
+    path = Path(path)
+    if path.suffix.lower() == ".csv":
+        results = read_bop_results(path)
+        if len(results.estimates) != 1:
+            raise ValueError(f"{path}: a single-mode initial pose needs exactly one valid row, "
+                             f"found {len(results.estimates)} ({len(results.rejected)} rejected)")
+        return results.estimates[0].T_m2c
+    data = json.loads(path.read_text())
+    if isinstance(data, dict) and ("cam_R_m2c" in data or "R" in data):
+        R, t = data.get("cam_R_m2c", data.get("R")), data.get("cam_t_m2c", data.get("t"))
+        return pose_from_bop(np.asarray(R, dtype=np.float64).reshape(-1), np.asarray(t, dtype=np.float64).reshape(-1))
+    T = np.asarray(data["T_m2c"] if isinstance(data, dict) else data, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{path}: expected a 4 x 4 pose in metres, got shape {T.shape}")
+    return T
+
+
+def refine_single(refiner: Refiner, image: Path, camera: Path, mesh: Path, init: Path, output: Path, *,
+                  units: str, T_gt: np.ndarray | None = None) -> RefineResult:
+    """Refine one pose; writes `output` (JSON) and `<output stem>_overlay.png` beside it."""
+    rgb = np.asarray(Image.open(image).convert("RGB"))
+    K = read_camera(camera)
+    label = Path(mesh).stem
+    refiner.add_object(label, mesh, units=units)
+    result = refiner.refine(rgb, K, read_init_pose(init), label, T_gt=T_gt)
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    record = {"T_m2c": result.T_m2c.tolist(), "failed": result.failed, "refiner": refiner.name,
+              "R": result.T_m2c[:3, :3].reshape(-1).tolist(), "t_mm": (result.T_m2c[:3, 3] / MM_TO_M).tolist(),
+              "T_init": result.T_init.tolist(), "trajectory": result.trajectory.tolist()}
+    output.write_text(json.dumps(record, indent=2) + "\n")
+    overlay = output.with_name(f"{output.stem}_overlay.png")
+    Image.fromarray(result.overlay(rgb, T_gt)).save(overlay)
+    log.info("refined pose (%s)%s written to %s; overlay %s", refiner.name, " FAILED: initial pose kept" if
+             result.failed else "", output, overlay)
+    return result
+
+
+# --- wiring ---------------------------------------------------------------------------------
+def run(cfg: DictConfig):
+    device = select_device(cfg.device)
+    refiner = build_refiner(cfg, device, patch_size=cfg.patch_size, patch_padding=cfg.patch_padding)
+    if cfg.output is None:
+        raise ValueError("output=PATH is required (a .csv in BOP mode, a .json in single mode)")
+    single = [cfg.get(k) for k in ("image", "camera", "mesh", "init")]
+    if any(v is not None for v in single):
+        if any(v is None for v in single):
+            raise ValueError("single mode needs image=, camera=, mesh= and init= (got "
+                             + ", ".join(f"{k}={v}" for k, v in zip(("image", "camera", "mesh", "init"), single)) + ")")
+        T_gt = read_init_pose(Path(cfg.gt)) if cfg.get("gt") else None
+        return refine_single(refiner, *(Path(v) for v in single), Path(cfg.output), units=cfg.units, T_gt=T_gt)
+    data = cfg.data
+    if "init_poses" not in data or "root" not in data:
+        raise ValueError("BOP mode needs a BOP data config (data=lmo_sample, or data.root=... for another "
+                         "dataset) with data.init_poses=<results CSV>")
+    root = Path(data.root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"BOP dataset folder {root} does not exist")
+    csv_path = Path(data.init_poses) if Path(data.init_poses).is_absolute() else root / data.init_poses
+    eval_dir = root / data.eval_models_dir if data.get("eval_models_dir") and (root / data.eval_models_dir).is_dir() \
+        else None
+    refiner.use_objects(load_bop_models(root / data.models_dir, eval_models_dir=eval_dir, num_points=data.num_points))
+    return refine_bop(refiner, root, data.split, csv_path, Path(cfg.output), hypotheses=cfg.hypotheses,
+                      batch_size=data.batch_size)
+
+
+@hydra.main(version_base="1.3", config_path="pkg://rnnpose.conf", config_name="refine")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

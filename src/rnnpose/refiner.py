@@ -1,0 +1,320 @@
+"""`rnnpose.Refiner`: refine the poses of a coarse estimator, from Python.
+
+    import rnnpose
+    refiner = rnnpose.Refiner.from_checkpoint("best.ckpt")          # or Refiner.classical()
+    refiner.add_object("duck", "obj_000009.ply", units="mm")         # features cached once
+    result = refiner.refine(rgb, K, T_init, "duck")                   # a full H x W x 3 frame
+    result.T_m2c, result.failed, result.trajectory, result.overlay(rgb)
+
+Poses in and out are 4 x 4 model-to-camera matrices in metres (OpenCV camera frame). The
+refiner cuts the observed patch around the initial pose itself, with the patch settings the
+network was trained with (read from the checkpoint). `rnnpose.evaluate`, `rnnpose.refine` and
+the checkpoint evaluation during training call the same object (`refine_patches`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+import trimesh
+from torch import Tensor
+
+from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict
+from rnnpose.geometry import Camera, Pose
+from rnnpose.geometry.crops import observed_patch
+from rnnpose.models.classical_flow import DISField
+from rnnpose.models.loop import RefinementLoop
+from rnnpose.models.oracle_field import OracleField
+from rnnpose.models.outputs import RefinerOutput
+from rnnpose.models.recurrent_field import ObjectFeatures
+from rnnpose.objects.batch import ObjectBatch
+from rnnpose.objects.io import Units, load_mesh
+from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
+from rnnpose.objects.registry import ObjectRegistry
+from rnnpose.render.base import Renderer
+
+# The paper's loop (Sec. 4.1) for the refiners without a checkpoint (oracle, classical).
+PAPER_LOOP = dict(num_cycles=3, num_iterations=4, crop_size=240, crop_padding=0.15, lm_steps=2, lm_damping=100.0,
+                  solver_stride=1)
+PATCH_SIZE, PATCH_PADDING = 320, 0.5  # the paper's observed patch
+
+
+@dataclass
+class PatchRefinement:
+    """A batch refined from its observed patches (what the evaluation reads).
+
+    T_m2c: `B x 4 x 4` refined poses (the initial pose where `failed`); failed: `B` bool, no
+    usable estimate; trajectory: `B x (K N) x 4 x 4` the estimate after every iteration;
+    output: the loop's full `RefinerOutput` (None for the identity refiner).
+    """
+
+    T_m2c: Tensor
+    failed: Tensor
+    trajectory: Tensor
+    output: RefinerOutput | None = None
+
+
+@dataclass
+class RefineResult:
+    """The refinement of one object in one full frame.
+
+    T_m2c: `4 x 4` float64 refined pose (metres; the initial pose where `failed`); failed: the
+    refinement gave no usable estimate; trajectory: `(K N) x 4 x 4` the estimate after every
+    iteration; T_init, K, label: what was refined.
+    """
+
+    T_m2c: np.ndarray
+    failed: bool
+    trajectory: np.ndarray
+    T_init: np.ndarray
+    K: np.ndarray
+    label: str
+    object: ObjectModel = field(repr=False)
+
+    def overlay(self, rgb: np.ndarray | Tensor, T_gt: np.ndarray | Tensor | None = None) -> np.ndarray:
+        """The frame with the object's 3D box at the initial (white), refined (red) and, if given,
+        true (blue) pose, as the paper's figures draw them: `H x W x 3` uint8."""
+        from rnnpose.visualize import draw_poses
+
+        poses = {"init": self.T_init, "pred": self.T_m2c}
+        if T_gt is not None:
+            poses["gt"] = np.asarray(T_gt, dtype=np.float64)
+        return draw_poses(as_uint8_frame(rgb), self.K, self.object.points.numpy(), poses)
+
+
+class Refiner:
+    """A refinement loop with its renderer, objects and patch settings.
+
+    Args:
+        loop: the refinement loop (its field estimator makes it learned, oracle or classical);
+            None: the identity refiner (returns the initial poses).
+        renderer: renders the reference images; default a `PyrenderRenderer` (EGL, headless).
+        patch_size, patch_padding: the observed patch cut around the initial pose.
+        device: where the loop runs.
+        name: what evaluations call this refiner (default from the field estimator).
+    """
+
+    def __init__(self, loop: RefinementLoop | None = None, *, renderer: Renderer | None = None,
+                 patch_size: int = PATCH_SIZE, patch_padding: float = PATCH_PADDING,
+                 device: str | torch.device = "cpu", name: str | None = None) -> None:
+        self.device = torch.device(device)
+        self.loop = None if loop is None else loop.to(self.device).eval()
+        self._renderer = renderer
+        self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
+        self.name = name or _default_name(loop)
+        self._objects: list[ObjectModel] = []
+        self._registry: ObjectRegistry | None = None
+        self._features: dict[bytes, ObjectFeatures] = {}
+
+    # --- construction ---------------------------------------------------------------------
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", *,
+                        patch_size: int | None = None, patch_padding: float | None = None,
+                        renderer: Renderer | None = None) -> "Refiner":
+        """The network of a `rnnpose.train` checkpoint, with the patch settings it was trained with
+        (`patch_size`, `patch_padding` override them)."""
+        from hydra.utils import instantiate
+
+        checkpoint = load_checkpoint(path)
+        config = checkpoint_config(checkpoint)
+        if config is None or "model" not in config:
+            raise ValueError(f"{path} holds no network configuration (hyper_parameters.config.model): "
+                             "it was not written by rnnpose.train")
+        loop = instantiate(config["model"])
+        loop.load_state_dict(network_state_dict(checkpoint))
+        saved = trained_patch(config)
+        return cls(loop, renderer=renderer, device=device, name="learned",
+                   patch_size=saved[0] if patch_size is None else patch_size,
+                   patch_padding=saved[1] if patch_padding is None else patch_padding)
+
+    @classmethod
+    def classical(cls, device: str | torch.device = "cpu", preset: str = "medium", **settings) -> "Refiner":
+        """OpenCV DIS optical flow with the same loop and solver (no learned parts). `settings`:
+        loop (`RefinementLoop`) and patch settings; the paper's by default."""
+        return cls._baseline(DISField(preset), "classical", device, settings)
+
+    @classmethod
+    def oracle(cls, device: str | torch.device = "cpu", **settings) -> "Refiner":
+        """The ground-truth field with the same loop and solver: it needs `T_gt` at every call."""
+        return cls._baseline(OracleField(), "oracle", device, settings)
+
+    @classmethod
+    def identity(cls, **settings) -> "Refiner":
+        """The initial poses, unchanged: the floor every refiner must beat."""
+        return cls(None, name="identity", **settings)
+
+    @classmethod
+    def _baseline(cls, field_estimator, name: str, device, settings: dict) -> "Refiner":
+        patch = {k: settings.pop(k) for k in ("patch_size", "patch_padding", "renderer") if k in settings}
+        loop = RefinementLoop(field=field_estimator, **{**PAPER_LOOP, **settings})
+        return cls(loop, device=device, name=name, **patch)
+
+    # --- objects --------------------------------------------------------------------------
+    def add_object(self, label: str, mesh: str | Path | trimesh.Trimesh | ObjectModel, units: str | None = None, *,
+                   num_points: int = DEFAULT_NUM_POINTS, symmetries: np.ndarray | Tensor | None = None,
+                   symmetric: bool | None = None) -> ObjectModel:
+        """Register an object under `label`: a mesh file (PLY, OBJ, GLB) or mesh whose coordinates
+        are in `units` ("m", "cm" or "mm"; BOP models are "mm"), or an `ObjectModel` (metres).
+        Its features are computed on its first refinement and kept."""
+        if not isinstance(mesh, ObjectModel) and units is None:
+            raise ValueError(f"add_object({label!r}, ...): give the mesh's units, 'm', 'cm' or 'mm' (BOP models: 'mm')")
+        if isinstance(mesh, ObjectModel):
+            model = mesh if mesh.name == label else ObjectModel(label, mesh.mesh, mesh.points, mesh.diameter,
+                                                               mesh.symmetric, mesh.symmetries, mesh.eval_points)
+        else:
+            if not isinstance(mesh, trimesh.Trimesh):
+                mesh = load_mesh(mesh, units=units)
+            else:
+                mesh = mesh.copy()
+                mesh.apply_scale(Units(units).metres)
+            model = ObjectModel.from_mesh(label, mesh, num_points=num_points, symmetries=symmetries,
+                                          symmetric=symmetric)
+        if self._objects and model.num_points != self._objects[0].num_points:
+            raise ValueError(f"{label}: {model.num_points} surface points, the refiner's objects have "
+                             f"{self._objects[0].num_points}")
+        self._objects = [o for o in self._objects if o.name != label] + [model]
+        self._registry = None
+        return model
+
+    def use_objects(self, registry: ObjectRegistry) -> "Refiner":
+        """Refine the objects of `registry` (e.g. a DataModule's), indexed as it indexes them."""
+        self._objects, self._registry = list(registry), registry
+        return self
+
+    @property
+    def objects(self) -> ObjectRegistry:
+        if self._registry is None:
+            if not self._objects:
+                raise ValueError("the refiner has no objects: call add_object(label, mesh, units) first")
+            self._registry = ObjectRegistry(self._objects)
+        return self._registry
+
+    @property
+    def renderer(self) -> Renderer:
+        if self._renderer is None:
+            from rnnpose.render.pyrender_backend import PyrenderRenderer
+
+            self._renderer = PyrenderRenderer()
+        return self._renderer
+
+    def clear_cache(self) -> None:
+        """Forget the objects' features (call it when the network's weights change)."""
+        self._features.clear()
+
+    # --- refinement -----------------------------------------------------------------------
+    def refine(self, rgb: np.ndarray | Tensor, K: np.ndarray | Tensor, T_init: np.ndarray | Tensor, label: str, *,
+               T_gt: np.ndarray | Tensor | None = None) -> RefineResult:
+        """Refine `T_init` (4 x 4, metres) of object `label` in the full frame `rgb` (`H x W x 3`,
+        uint8 or float in [0, 1], numpy or torch) with intrinsics `K` (3 x 3). `T_gt`: the true
+        pose, needed by the oracle only."""
+        return self.refine_batch([rgb], [K], [T_init], [label], T_gts=None if T_gt is None else [T_gt])[0]
+
+    def refine_batch(self, images: Sequence, Ks: Sequence, T_inits: Sequence, labels: Sequence[str], *,
+                     T_gts: Sequence | None = None) -> list[RefineResult]:
+        """`refine` of several objects (in one frame or several) at once, as one batch."""
+        if not (len(images) == len(Ks) == len(T_inits) == len(labels)) or not labels:
+            raise ValueError(f"refine_batch needs as many images, Ks, T_inits and labels (got {len(images)}, "
+                             f"{len(Ks)}, {len(T_inits)}, {len(labels)})")
+        objects = self.objects
+        obj_index = torch.tensor([objects.index(label) for label in labels])
+        patches, patch_K = [], []
+        T0 = torch.stack([_pose_matrix(T, f"T_init of {label}") for T, label in zip(T_inits, labels)])
+        for rgb, K, T, i in zip(images, Ks, T0, obj_index.tolist()):
+            frame = torch.tensor(as_uint8_frame(rgb)).permute(2, 0, 1)[None].double() / 255.0
+            camera = Camera.from_K(torch.as_tensor(np.asarray(K), dtype=torch.float64)[None], frame.shape[-1:-3:-1])
+            patch, patch_camera, _ = observed_patch(frame, camera, Pose.from_4x4(T[None]),
+                                                    objects[i].points.double()[None], self.patch_size,
+                                                    self.patch_padding)
+            patches.append(patch[0].float().clamp(0, 1))
+            patch_K.append(patch_camera.K[0].float())
+        T_gt = None if T_gts is None else torch.stack([_pose_matrix(T, "T_gt", check_rotation=False)
+                                                       for T in T_gts]).float()
+        out = self.refine_patches(torch.stack(patches), torch.stack(patch_K), T0.float(), obj_index, T_gt=T_gt)
+        return [RefineResult(T_m2c=out.T_m2c[b].double().cpu().numpy(), failed=bool(out.failed[b]),
+                             trajectory=out.trajectory[b].double().cpu().numpy(), T_init=T0[b].numpy(),
+                             K=np.asarray(Ks[b], dtype=np.float64), label=labels[b], object=objects[int(obj_index[b])])
+                for b in range(len(labels))]
+
+    @torch.no_grad()
+    def refine_patches(self, image: Tensor, K: Tensor, T_init: Tensor, obj_index: Tensor,
+                       T_gt: Tensor | None = None) -> PatchRefinement:
+        """Refine a batch of observed patches (`B x 3 x P x P`, their `K B x 3 x 3`), the samples
+        the DataModules yield; `obj_index` into `objects`. A failed sample keeps its initial pose."""
+        device = self.device
+        image, K, T_init = image.to(device), K.to(device), T_init.to(device)
+        if self.loop is None:
+            B = T_init.shape[0]
+            return PatchRefinement(T_init, torch.zeros(B, dtype=torch.bool, device=device), T_init[:, None])
+        if self.loop.field.uses_ground_truth and T_gt is None:
+            raise ValueError(f"the {self.name} refiner needs the true poses (T_gt)")
+        objects = self.objects.batch(obj_index).to(device)
+        output = self.loop(image, K, T_init, objects, self.renderer,
+                           T_gt=None if T_gt is None else T_gt.to(device), features=self._object_features(objects))
+        failed = output.failed
+        T_final = torch.where(failed[:, None, None], T_init, output.T_final.matrix())
+        trajectory = torch.stack([T.matrix() for T in output.poses], 1)  # B x KN x 4 x 4
+        return PatchRefinement(T_final, failed, trajectory, output)
+
+    def _object_features(self, objects: ObjectBatch) -> Any:
+        """The field estimator's per-object features, computed once per object."""
+        missing = [i for i, key in enumerate(objects.keys) if key not in self._features]
+        if missing:
+            first = {}
+            for i in missing:  # one sample per distinct object
+                first.setdefault(objects.keys[i], i)
+            rows = list(first.values())
+            computed = self.loop.field.encode_objects(ObjectBatch.of([objects.models[i] for i in rows]).to(
+                objects.device, objects.points.dtype))
+            if computed is None:
+                return None
+            for j, i in enumerate(rows):
+                self._features[objects.keys[i]] = computed.select([j])
+        if not self._features:
+            return None
+        return ObjectFeatures.cat([self._features[key] for key in objects.keys])
+
+
+def trained_patch(config: dict) -> tuple[int, float]:
+    """(patch_size, patch_padding) of a run's configuration (`data`), the paper's where absent."""
+    data = config.get("data") or {}
+    return int(data.get("patch_size", PATCH_SIZE)), float(data.get("patch_padding", PATCH_PADDING))
+
+
+def as_uint8_frame(rgb: np.ndarray | Tensor) -> np.ndarray:
+    """An `H x W x 3` frame (uint8, or float in [0, 1]; numpy or torch) as uint8 numpy."""
+    frame = rgb.detach().cpu().numpy() if isinstance(rgb, Tensor) else np.asarray(rgb)
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise ValueError(f"expected an H x W x 3 RGB frame, got shape {frame.shape}")
+    if frame.dtype != np.uint8:
+        if not np.isfinite(frame).all():
+            raise ValueError("the frame has non-finite values")
+        frame = (np.clip(frame, 0, 1) * 255).round().astype(np.uint8)
+    return np.ascontiguousarray(frame)
+
+
+ROTATION_ATOL = 1e-3  # orthonormality accepted in input poses (BOP ground truth holds to ~3e-4)
+
+
+def _pose_matrix(T, what: str, check_rotation: bool = True) -> Tensor:
+    """A checked 4 x 4 pose (finite; a rotation block orthonormal to ROTATION_ATOL) as a float64 tensor."""
+    T = torch.as_tensor(np.asarray(T, dtype=np.float64))
+    if T.shape != (4, 4):
+        raise ValueError(f"{what} must be a 4 x 4 matrix, got shape {tuple(T.shape)}")
+    if not check_rotation:
+        if not torch.isfinite(T).all():
+            raise ValueError(f"{what} is not finite")
+        return T
+    try:
+        return Pose.from_4x4(T, validate=True, atol=ROTATION_ATOL).matrix()
+    except ValueError as err:
+        raise ValueError(f"{what}: {err}") from None
+
+
+def _default_name(loop: RefinementLoop | None) -> str:
+    if loop is None:
+        return "identity"
+    return {OracleField: "oracle", DISField: "classical"}.get(type(loop.field), "learned")
