@@ -54,10 +54,9 @@ def reference(feats, points, X_ref, valid, T, k, eps=1e-8):
 
 @pytest.mark.parametrize("B", [1, 3])
 @pytest.mark.parametrize("k", [1, 3, 4])
-@pytest.mark.parametrize("max_elements", [2**24, 50])
-def test_matches_per_sample_reference(B, k, max_elements):
+def test_matches_per_sample_reference(B, k):
     feats, points, X_ref, valid, T = random_inputs(B=B)
-    out = render_features(feats, points, X_ref, valid, T, k=k, max_elements=max_elements)
+    out = render_features(feats, points, X_ref, valid, T, k=k)
     assert out.shape == (B, feats.shape[2], *valid.shape[1:])
     torch.testing.assert_close(out, reference(feats, points, X_ref, valid, T, k))
     assert (out.permute(0, 2, 3, 1)[~valid] == 0).all()
@@ -107,7 +106,7 @@ def test_knn_weights_are_normalised_and_nearest_first():
     points = torch.rand(2, 100, 3, generator=g)
     queries = torch.rand(2, 30, 3, generator=g)
     valid = torch.rand(2, 30, generator=g) > 0.2
-    index, weights = knn_weights(queries, points, valid, k=3, max_elements=500)
+    index, weights = knn_weights(queries, points, valid, k=3)
     d = torch.cdist(queries, points, compute_mode="donot_use_mm_for_euclid_dist")
     assert torch.equal(index[valid], d.topk(3, largest=False).indices[valid])
     torch.testing.assert_close(weights.sum(-1), valid.float())
@@ -135,3 +134,17 @@ def test_features_rendered_from_a_render_follow_the_surface(dtype):
     err = (out.permute(0, 2, 3, 1) - X_model)[valid].norm(dim=-1)
     spacing = float(np.sqrt(mesh.area / len(points)))  # ~ 1.5 mm
     assert err.median() < spacing and err.max() < 2 * spacing
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_kdtree_and_brute_force_find_the_same_neighbours(k):
+    from rnnpose.geometry.nearest import _MAX_ELEMENTS, knn
+
+    g = torch.Generator().manual_seed(3)
+    queries, points = torch.rand(3, 200, 3, generator=g), torch.rand(3, 500, 3, generator=g)
+    valid = torch.rand(3, 200, generator=g) > 0.3
+    tree, brute = knn(queries, points, k, valid, method="kdtree"), knn(queries, points, k, valid, method="brute")
+    assert tree.shape == brute.shape == (3, 200, k)
+    assert torch.equal(tree[valid].sort(-1).values, brute[valid].sort(-1).values)
+    assert (tree[~valid] == 0).all() and (brute[~valid] == 0).all()
+    assert _MAX_ELEMENTS >= 3 * 500

@@ -214,3 +214,14 @@ def test_input_validation():
         solve(target[..., :1], X, torch.ones(1, 5, dtype=F64), cam)
     assert Damping.parse("public") == Damping.public() and Damping.parse(2.0).lam == 2.0
     assert Damping.public().lam == 100.0 and Damping.public().mu == 1e-4
+
+
+def test_solver_reports_cost_and_accepted_steps():
+    X, T_gt, target, cam = _problem(4, 60, seed=9)
+    _, info = solve(target, X, torch.ones(4, 60, dtype=F64), cam, num_steps=6, damping=Damping.adaptive())
+    assert info.cost.shape == info.accepted.shape == (4, 6) and info.failed.shape == (4,)
+    assert (info.cost[:, -1] < 1e-6 * info.cost[:, 0]).all()  # the exact field is fitted
+    accepted_cost = torch.where(info.accepted, info.cost, float("inf"))
+    assert (info.cost[:, 1:] <= info.cost[:, :-1] + 1e-12).all() and torch.isfinite(accepted_cost).any()
+    _, constant = solve(target, X, torch.ones(4, 60, dtype=F64), cam, num_steps=3, damping=100.0)
+    assert constant.accepted.all()

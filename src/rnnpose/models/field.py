@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
+import torch
 from torch import Tensor, nn
 
 from rnnpose.geometry import Camera, Pose
@@ -62,6 +63,15 @@ class ReferenceView:
     def solver_mask(self) -> Tensor:
         """`B x S/s x S/s` bool, those of them on the object."""
         return self.render_mask[:, :: self.stride, :: self.stride]
+
+    @cached_property
+    def solver_index(self) -> Tensor:
+        """`B x M` indices of the solver-grid pixels on the object, each sample's first (M: the largest
+        count of the batch; a sample with fewer repeats masked pixels at the end). The solver reads
+        these only: a background pixel has weight 0 and adds nothing to the normal equations."""
+        mask = self.solver_mask.flatten(1)  # B x N
+        order = torch.argsort((~mask).to(torch.uint8), dim=1, stable=True)  # foreground first
+        return order[:, : max(int(mask.sum(1).max()), 1)]
 
     def solver_targets(self, flow: Tensor) -> Tensor:
         """`C_t(x) = x + flow(x)` on the solver's grid: `B x 2 x S x S` -> `B x S/s x S/s x 2`."""

@@ -121,7 +121,8 @@ class KPConv(nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
 
     def forward(
-        self, query_points: Tensor, support_points: Tensor, features: Tensor, neighbors: Tensor | None = None
+        self, query_points: Tensor, support_points: Tensor, features: Tensor, neighbors: Tensor | None = None,
+        influence: Tensor | None = None,
     ) -> Tensor:
         """
         Args:
@@ -129,6 +130,8 @@ class KPConv(nn.Module):
             support_points: B x N x 3.
             features: B x N x C_in, features of the supports.
             neighbors: B x M x k indices into the supports (N = shadow); computed from `radius` if None.
+            influence: `kernel_influence` of these points and neighbours for this layer's kernel
+                (geometry only: it can be computed once per point cloud); computed if None.
         Returns:
             B x M x C_out.
         """
@@ -139,19 +142,30 @@ class KPConv(nn.Module):
         if neighbors is None:
             neighbors = radius_neighbors(query_points, support_points, self.radius, self.max_neighbors)
         assert neighbors.shape[:2] == query_points.shape[:2]
-        valid = neighbors < num_supports  # B x M x k
-        rel = gather_points(support_points, neighbors) - query_points[:, :, None]  # B x M x k x 3
-        kp = self.kernel_points.to(rel.dtype)  # K x 3
-        # ||rel - x_k||^2 expanded, so no B x M x k x K x 3 tensor is formed
-        sq = (rel**2).sum(-1, keepdim=True) - 2.0 * rel @ kp.T + (kp**2).sum(-1)  # B x M x k x K
-        # clamp keeps the gradient finite where a neighbour sits exactly on a kernel point
-        dist = torch.sqrt(sq.clamp_min(1e-12))
-        influence = F.relu(1.0 - dist / self.sigma) * valid[..., None]  # B x M x k x K
+        if influence is None:
+            influence = kernel_influence(query_points, support_points, neighbors, self.kernel_points, self.sigma)
         neighbor_feats = gather_features(features, neighbors)  # B x M x k x C_in
-        weighted = torch.einsum("bmnk,bmnc->bmkc", influence, neighbor_feats)  # B x M x K x C_in
+        weighted = torch.einsum("bmnk,bmnc->bmkc", influence.to(neighbor_feats.dtype), neighbor_feats)  # B x M x K x C_in
         out = torch.einsum("bmkc,kcd->bmd", weighted, self.weight.to(weighted.dtype))  # B x M x C_out
-        count = valid.sum(-1, keepdim=True).clamp_min(1).to(out.dtype)  # B x M x 1
+        count = (neighbors < num_supports).sum(-1, keepdim=True).clamp_min(1).to(out.dtype)  # B x M x 1
         return out / count
+
+
+def kernel_influence(query_points: Tensor, support_points: Tensor, neighbors: Tensor, kernel_points: Tensor,
+                     sigma: float) -> Tensor:
+    """The linear influence `h = max(0, 1 - ||y - x - x_k|| / sigma)` of each neighbour y of each query
+    x on each kernel point x_k (KPConv Eq. 3): B x M x k x K, zero for shadow neighbours (index N).
+
+    It depends on the geometry alone (points, neighbourhoods, the rigid kernel), not on the weights.
+    """
+    valid = neighbors < support_points.shape[1]  # B x M x k
+    rel = gather_points(support_points, neighbors) - query_points[:, :, None]  # B x M x k x 3
+    kp = kernel_points.to(rel.dtype)  # K x 3
+    # ||rel - x_k||^2 expanded, so no B x M x k x K x 3 tensor is formed
+    sq = (rel**2).sum(-1, keepdim=True) - 2.0 * rel @ kp.T + (kp**2).sum(-1)  # B x M x k x K
+    # clamp keeps the gradient finite where a neighbour sits exactly on a kernel point
+    dist = torch.sqrt(sq.clamp_min(1e-12))
+    return F.relu(1.0 - dist / sigma) * valid[..., None]
 
 
 class UnaryBlock(nn.Module):
@@ -189,9 +203,10 @@ class SimpleBlock(nn.Module):
         )
         self.norm = PointNorm(out_dim, norm)
 
-    def forward(self, features: Tensor, query_points: Tensor, support_points: Tensor, neighbors: Tensor) -> Tensor:
+    def forward(self, features: Tensor, query_points: Tensor, support_points: Tensor, neighbors: Tensor,
+                influence: Tensor | None = None) -> Tensor:
         """features B x N x C_in (on the supports) -> B x M x C_out (on the queries)."""
-        x = self.conv(query_points, support_points, features, neighbors)
+        x = self.conv(query_points, support_points, features, neighbors, influence)
         return F.leaky_relu(self.norm(x), LEAKY_SLOPE)
 
 
@@ -227,10 +242,11 @@ class ResnetBlock(nn.Module):
             else nn.Identity()
         )
 
-    def forward(self, features: Tensor, query_points: Tensor, support_points: Tensor, neighbors: Tensor) -> Tensor:
+    def forward(self, features: Tensor, query_points: Tensor, support_points: Tensor, neighbors: Tensor,
+                influence: Tensor | None = None) -> Tensor:
         """features B x N x C_in (on the supports), neighbors B x M x k -> B x M x C_out."""
         x = self.unary_in(features)
-        x = self.conv(x, query_points, support_points, neighbors)
+        x = self.conv(x, query_points, support_points, neighbors, influence)
         x = self.unary_out(x)
         shortcut = max_pool(features, neighbors) if self.strided else features
         return F.leaky_relu(x + self.shortcut(shortcut), LEAKY_SLOPE)

@@ -13,12 +13,12 @@ on the points alone (`PointPyramid`; `pyramid_cache.PyramidCache` keeps them per
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import Tensor, nn
 
-from rnnpose.models.kpconv import NormKind, ResnetBlock, SimpleBlock, UnaryBlock
+from rnnpose.models.kpconv import NormKind, ResnetBlock, SimpleBlock, UnaryBlock, kernel_influence, kernel_points
 from rnnpose.models.point_ops import (
     farthest_point_sample,
     index_points,
@@ -35,19 +35,23 @@ class PointPyramid:
     points[l]: B x N_l x 3.  neighbors[l]: B x N_l x k into level l.
     pools[l-1]: B x N_l x k into level l-1 (strided KPConv from l-1 to l), l >= 1.
     upsamples[l-1]: B x N_{l-1} into level l (nearest coarse point of each finer point), l >= 1.
+    influences[l], pool_influences[l-1]: B x N_l x k x K kernel influences of those neighbourhoods for
+    the KPConvs that use them (`kpconv.kernel_influence`; they too depend on the geometry only).
     """
 
     points: tuple[Tensor, ...]
     neighbors: tuple[Tensor, ...]
     pools: tuple[Tensor, ...]
     upsamples: tuple[Tensor, ...]
+    influences: tuple[Tensor, ...]
+    pool_influences: tuple[Tensor, ...]
 
     @staticmethod
     def cat(pyramids: Sequence["PointPyramid"]) -> "PointPyramid":
         """One batch from pyramids of clouds of equal size (indices are local to each cloud)."""
         def stack(field: str) -> tuple[Tensor, ...]:
             return tuple(torch.cat(level, dim=0) for level in zip(*(getattr(p, field) for p in pyramids), strict=True))
-        return PointPyramid(stack("points"), stack("neighbors"), stack("pools"), stack("upsamples"))
+        return PointPyramid(*(stack(f.name) for f in fields(PointPyramid)))
 
 
 class KPConvUNet(nn.Module):
@@ -105,6 +109,8 @@ class KPConvUNet(nn.Module):
         self.in_dim, self.out_dim = in_dim, out_dim
         self.num_levels = len(widths)
         self.radii = tuple(first_radius * 2.0**level for level in range(self.num_levels))
+        self.sigmas = tuple(sigma_ratio * r for r in self.radii)
+        self.num_kernel_points = num_kernel_points
         self.subsample_ratio = subsample_ratio
         self.max_neighbors = max_neighbors
 
@@ -132,7 +138,8 @@ class KPConvUNet(nn.Module):
     @property
     def pyramid_settings(self) -> tuple:
         """What `build_pyramid` depends on besides the points: equal settings, equal pyramids."""
-        return (self.num_levels, self.radii, self.subsample_ratio, self.subsampling, self.max_neighbors)
+        return (self.num_levels, self.radii, self.sigmas, self.num_kernel_points, self.subsample_ratio,
+                self.subsampling, self.max_neighbors)
 
     def build_pyramid(self, points: Tensor) -> PointPyramid:
         """Levels and neighbourhoods for B x N x 3 points (deterministic; reusable across calls)."""
@@ -151,7 +158,15 @@ class KPConvUNet(nn.Module):
             for l in range(1, self.num_levels)
         )
         upsamples = tuple(nearest_neighbor(levels[l - 1], levels[l]) for l in range(1, self.num_levels))
-        return PointPyramid(tuple(levels), neighbors, pools, upsamples)
+
+        def influence(query: Tensor, support: Tensor, neighbours: Tensor, level: int) -> Tensor:
+            kernel = kernel_points(self.num_kernel_points, self.radii[level]).to(query.device)
+            return kernel_influence(query, support, neighbours, kernel, self.sigmas[level])
+
+        influences = tuple(influence(p, p, n, l) for l, (p, n) in enumerate(zip(levels, neighbors, strict=True)))
+        pool_influences = tuple(influence(levels[l], levels[l - 1], pools[l - 1], l - 1)
+                                for l in range(1, self.num_levels))
+        return PointPyramid(tuple(levels), neighbors, pools, upsamples, influences, pool_influences)
 
     def forward(self, points: Tensor, features: Tensor, pyramid: PointPyramid | None = None) -> Tensor:
         """
@@ -172,12 +187,12 @@ class KPConvUNet(nn.Module):
         for level, blocks in enumerate(self.encoder):
             p = pyr.points[level]
             if level == 0:
-                x = blocks[0](x, p, p, pyr.neighbors[0])
+                x = blocks[0](x, p, p, pyr.neighbors[0], pyr.influences[0])
             else:
                 skips.append(x)
-                x = blocks[0](x, p, pyr.points[level - 1], pyr.pools[level - 1])
+                x = blocks[0](x, p, pyr.points[level - 1], pyr.pools[level - 1], pyr.pool_influences[level - 1])
             for block in blocks[1:]:
-                x = block(x, p, p, pyr.neighbors[level])
+                x = block(x, p, p, pyr.neighbors[level], pyr.influences[level])
         for i, unary in enumerate(self.decoder):
             level = self.num_levels - 2 - i
             x = nearest_upsample(x, pyr.upsamples[level])  # B x N_level x C

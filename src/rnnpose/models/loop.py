@@ -153,13 +153,18 @@ class RefinementLoop(nn.Module):
         return view, usable
 
     def solve(self, view: CycleOutput, field, T_delta: Pose) -> tuple[Pose, IterationOutput]:
-        """One iteration's LM solve from `T_delta`, with the sanity check of its result."""
+        """One iteration's LM solve from `T_delta` on the object's pixels, with the sanity check of its result."""
         mask = view.solver_mask
         weights = mask.to(field.targets.dtype) if field.weights is None else field.weights
         T_start = T_delta.detach() if self.gradient_mode is GradientMode.PER_ITERATION else T_delta
-        T_new, info = solve(field.targets.flatten(1, 2), view.solver_points.flatten(1, 2), weights.flatten(1, 2),
-                            view.camera, T_init=T_start, num_steps=self.lm_steps, damping=self.lm_damping,
-                            mask=mask.flatten(1, 2))
+        idx = view.solver_index  # B x M: the foreground of the solver's grid (the rest has weight 0)
+
+        def fg(x: Tensor) -> Tensor:  # B x h x w (x C) -> B x M (x C)
+            x = x.flatten(1, 2)
+            return torch.gather(x, 1, idx if x.dim() == 2 else idx[..., None].expand(-1, -1, x.shape[-1]))
+
+        T_new, info = solve(fg(field.targets), fg(view.solver_points), fg(weights), view.camera, T_init=T_start,
+                            num_steps=self.lm_steps, damping=self.lm_damping, mask=fg(mask))
         # A solve that throws the object behind the camera, or farther than its own distance
         # (a wild field), keeps the previous pose and is reported as failed.
         T_ref = view.T_ref

@@ -42,6 +42,7 @@ class ObjectBatch:
         symmetries: `B x S x 4 x 4` symmetry transformations padded with the identity;
             symmetry_valid: `B x S` bool, the padding False.
         symmetric_index: host `long` indices of the symmetric samples (found without a device sync).
+        symmetry_count: host `B` long, the number of symmetries of each sample (1: the identity).
     """
 
     models: tuple[ObjectModel, ...]
@@ -53,6 +54,7 @@ class ObjectBatch:
     symmetries: Tensor
     symmetry_valid: Tensor
     symmetric_index: Tensor
+    symmetry_count: Tensor
 
     @classmethod
     def of(cls, models: tuple[ObjectModel, ...] | list[ObjectModel], index: Tensor | None = None,
@@ -82,6 +84,7 @@ class ObjectBatch:
             symmetries=symmetries,
             symmetry_valid=valid,
             symmetric_index=symmetric.nonzero()[:, 0],
+            symmetry_count=torch.tensor([len(s) for s in sets]),
         )
 
     def __len__(self) -> int:
@@ -100,7 +103,7 @@ class ObjectBatch:
         """The batch with its point, diameter and symmetry tensors on `device` in `dtype` (floats only)."""
         floats = {k: getattr(self, k).to(device=device, dtype=dtype) for k in ("points", "diameters", "symmetries")}
         masks = {k: getattr(self, k).to(device=device) for k in ("symmetric", "symmetry_valid")}
-        return replace(self, **floats, **masks, symmetric_index=self.symmetric_index.to(device))
+        return replace(self, **floats, **masks)  # symmetric_index and symmetry_count stay on the host
 
     def nearest_twin(self, T_gt: Pose, T_ref: Pose) -> Pose:
         """The symmetric twin `T_gt @ S` of each sample's true pose nearest `T_ref` (the one rule).
@@ -108,8 +111,12 @@ class ObjectBatch:
         Every twin is a correct pose; a local refiner, its training targets and the rotation and
         translation errors aim at the one nearest the estimate. Asymmetric samples get `T_gt`.
         """
-        if not len(self.symmetric_index):
+        sym = self.symmetric_index
+        if not len(sym):
             return T_gt
         dtype = T_gt.dtype
-        return closest_symmetric_pose(T_gt, T_ref.to(dtype=dtype), self.symmetries.to(dtype), self.symmetry_valid,
-                                      self.points[:, :TWIN_POINTS].to(dtype))
+        S = int(self.symmetry_count[sym].max())  # the padding of the symmetric samples only
+        sym = sym.to(T_gt.device)
+        twins = closest_symmetric_pose(T_gt[sym], T_ref[sym].to(dtype=dtype), self.symmetries[sym, :S].to(dtype),
+                                       self.symmetry_valid[sym, :S], self.points[sym, :TWIN_POINTS].to(dtype))
+        return Pose(T_gt.data.index_copy(0, sym, twins.data))

@@ -11,33 +11,24 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from rnnpose.geometry.nearest import knn
+
 
 def _matrix(T_m2c) -> Tensor:
     return T_m2c.matrix() if hasattr(T_m2c, "matrix") else T_m2c  # accepts a geometry Pose too
 
 
 @torch.no_grad()
-def knn_weights(queries: Tensor, points: Tensor, valid: Tensor, k: int = 3, eps: float = 1e-8,
-                max_elements: int = 2**22) -> tuple[Tensor, Tensor]:
+def knn_weights(queries: Tensor, points: Tensor, valid: Tensor, k: int = 3, eps: float = 1e-8) -> tuple[Tensor, Tensor]:
     """k nearest points of each valid query and their normalised inverse-distance weights.
 
     queries: B x M x 3, points: B x N x 3, valid: B x M bool.
     Returns (index B x M x k into N, weights B x M x k summing to 1; 0 where not valid).
-    The distance matrix is built in chunks of at most `max_elements` entries.
     """
     B, M, _ = queries.shape
-    N = points.shape[1]
-    k = min(k, N)
+    k = min(k, points.shape[1])
     queries = torch.where(valid[..., None], queries, torch.zeros_like(queries))  # no NaN from holes
-    chunk = max(1, max_elements // max(B * N, 1))
-    points_sq = (points * points).sum(-1)[:, None]  # B x 1 x N
-    index = []
-    for start in range(0, M, chunk):
-        # |p|^2 - 2 q.p ranks the points like |q - p|^2 (|q|^2 is constant per query)
-        score = torch.baddbmm(points_sq, queries[:, start:start + chunk], points.transpose(1, 2), alpha=-2)
-        index.append(score.topk(k, dim=-1, largest=False).indices)  # B x m x k
-    index = torch.cat(index, dim=1) if index else queries.new_zeros(B, 0, k, dtype=torch.long)
-    # The expanded form loses precision at small distances: the k distances are recomputed exactly.
+    index = knn(queries, points, k, valid).to(queries.device)  # B x M x k
     neighbours = torch.gather(points, 1, index.flatten(1)[..., None].expand(-1, -1, 3))
     dist = (neighbours.view(B, M, k, 3) - queries[:, :, None]).norm(dim=-1)  # B x M x k
     weights = 1.0 / (dist + eps)
@@ -46,7 +37,7 @@ def knn_weights(queries: Tensor, points: Tensor, valid: Tensor, k: int = 3, eps:
 
 
 def render_features(point_feats: Tensor, points_model: Tensor, X_ref: Tensor, valid: Tensor,
-                    T_m2c, k: int = 3, eps: float = 1e-8, max_elements: int = 2**22) -> Tensor:
+                    T_m2c, k: int = 3, eps: float = 1e-8) -> Tensor:
     """Per-pixel features interpolated from per-point features at the visible surface points.
 
     point_feats: B x N x C (differentiable); points_model: B x N x 3 (model frame, metres);
@@ -73,8 +64,7 @@ def render_features(point_feats: Tensor, points_model: Tensor, X_ref: Tensor, va
         order = order[:, :M]  # B x M pixel indices
         index, weights = knn_weights(
             torch.gather(X_model, 1, order[..., None].expand(-1, -1, 3)),
-            points_model.detach().to(X_model.dtype), torch.gather(flat_valid, 1, order),
-            k=k, eps=eps, max_elements=max_elements)
+            points_model.detach().to(X_model.dtype), torch.gather(flat_valid, 1, order), k=k, eps=eps)
     weights = weights.to(point_feats.dtype)
     feats = point_feats.new_zeros(B, M, C)
     for j in range(index.shape[-1]):  # per neighbour, to never hold B x M x k x C
