@@ -149,3 +149,21 @@ def test_descriptor_loss_trains_learnable_2d_descriptors():
         recalls.append(stats["recall"].mean().item())
     assert sum(history[-5:]) < 0.75 * sum(history[:5])
     assert sum(recalls[-5:]) > 5 * 0.4 > sum(recalls[:5])
+
+
+@pytest.mark.parametrize("paired", [True, False])
+def test_matching_descriptors_score_lower_than_random_ones(paired):
+    """The 2D descriptors of each pixel's own model point (the ideal) beat random ones, whether the
+    anchors are scored against all model points or only against their matched ones (`paired`)."""
+    desc_3d, pts, fg_points, fg_mask, diameter = _toy_scene()
+    nearest = torch.cdist(fg_points.flatten(1, 2), pts).argmin(-1)  # B x HW
+    ideal = torch.gather(desc_3d, 1, nearest[..., None].expand(-1, -1, 16)).transpose(1, 2).reshape(2, 16, 12, 12)
+    background = F.normalize(torch.ones(16), dim=0)[None, :, None, None]  # one descriptor off the object
+    ideal = torch.where(fg_mask[:, None], ideal, background)
+    noise = F.normalize(torch.randn(2, 16, 12, 12, generator=torch.Generator().manual_seed(5)), dim=1)
+    kw = dict(num_samples=48, num_bg_samples=16, paired=paired)
+    good, stats = descriptor_loss(ideal, desc_3d, pts, fg_points, fg_mask, diameter,
+                                  generator=torch.Generator().manual_seed(2), **kw)
+    bad, _ = descriptor_loss(noise, desc_3d, pts, fg_points, fg_mask, diameter,
+                             generator=torch.Generator().manual_seed(2), **kw)
+    assert (good < 0.5 * bad).all() and (stats["recall"] > 0.9).all()

@@ -6,5 +6,6 @@ w_desc: 1.0
 symmetric_aware: true
 pos_radius: 0.05                   # descriptor positives / negatives, fractions of the diameter
 safe_radius: 0.1
-num_samples: 256
+num_samples: 256                   # foreground anchors per crop
 num_bg_samples: 64
+paired: true                       # score the anchors against their matched model points (the paper's code)

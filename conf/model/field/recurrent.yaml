@@ -6,6 +6,7 @@ context_mode: 3d
 corr_levels: 4
 corr_radius: 4
 rectify: true
+mixed_precision: auto              # bfloat16 CNNs and GRU where that is fast (GPUs; CPUs with AMX / AVX512-BF16)
 image_encoder:
   _target_: rnnpose.models.encoder.BasicEncoder
   channels: [64, 96, 128]

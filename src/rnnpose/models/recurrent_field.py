@@ -62,6 +62,15 @@ class ObjectFeatures:
         return ObjectFeatures(join("context"), join("descriptors"))
 
 
+def fast_bf16(device: torch.device) -> bool:
+    """bfloat16 matrix units on this device: a CUDA GPU with bf16 support, or a CPU with AMX / AVX512-BF16."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    return False
+
+
 class RecurrentField(FieldEstimator):
     """The recurrent correspondence-field network.
 
@@ -75,6 +84,10 @@ class RecurrentField(FieldEstimator):
         similarity: the similarity score of Eq. 3 (`disabled`: the `no_sim_score` ablation).
         corr_levels, corr_radius: correlation pyramid levels and lookup radius.
         rectify: rectify the field with the solved pose (off: the `no_rect` ablation).
+        mixed_precision: run the image encoder, the 2D descriptors and the GRU update in bfloat16
+            (autocast, channels-last; their outputs return to the input dtype); the correlation, the
+            feature rendering and the solver stay in float32 / 64. `auto`: where bfloat16 is fast,
+            on CUDA GPUs that support it and on CPUs with AMX or AVX512-BF16.
     """
 
     def __init__(
@@ -90,6 +103,7 @@ class RecurrentField(FieldEstimator):
         corr_levels: int = 4,
         corr_radius: int = 4,
         rectify: bool = True,
+        mixed_precision: bool | str = "auto",
     ) -> None:
         super().__init__()
         self.context_mode = ContextMode(context_mode)
@@ -115,11 +129,28 @@ class RecurrentField(FieldEstimator):
         self.descriptor_3d, self.descriptor_2d = descriptor_3d, descriptor_2d
         self.corr_levels, self.corr_radius = corr_levels, corr_radius
         self.rectify = rectify
+        if mixed_precision not in (True, False, "auto"):
+            raise ValueError(f"mixed_precision must be true, false or auto, got {mixed_precision!r}")
+        self.mixed_precision = mixed_precision
         self.pyramids = PyramidCache()  # KPConv neighbourhoods of the objects seen (indices, no graph)
 
     @property
     def hidden_dim(self) -> int:
         return self.update_block.hidden_dim
+
+    def uses_bf16(self, device: torch.device) -> bool:
+        """Whether the CNNs and the GRU run in bfloat16 on `device`."""
+        if self.mixed_precision != "auto":
+            return bool(self.mixed_precision)
+        return fast_bf16(device)
+
+    def amp(self, x: Tensor) -> torch.autocast:
+        """bfloat16 autocast on `x`'s device where mixed precision is on."""
+        return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.uses_bf16(x.device))
+
+    def conv_layout(self, image: Tensor) -> Tensor:
+        """Images for the CNNs: channels-last with mixed precision (oneDNN's and cuDNN's fast layout)."""
+        return image.contiguous(memory_format=torch.channels_last) if self.uses_bf16(image.device) else image
 
     def encode_objects(self, objects: ObjectBatch) -> ObjectFeatures:
         """3D context and descriptors of the objects' model points (they depend on the object
@@ -145,13 +176,16 @@ class RecurrentCycle(CycleField):
                  features: ObjectFeatures) -> None:
         self.net, self.view = net, view
         T_ref = view.T_ref.matrix()
+        dtype = view.image.dtype
         if features.descriptors is not None:
             self.desc_model = features.descriptors
-            self.desc_image = net.descriptor_2d(view.image)  # B x D x S x S
+            with net.amp(view.image):
+                self.desc_image = net.descriptor_2d(net.conv_layout(view.image)).to(dtype)  # B x D x S x S
             d_ref = render_features(features.descriptors, objects.points, view.solver_points, view.solver_mask,
                                     T_ref)  # B x D x S/s x S/s
             self.d_ref = F.normalize(d_ref, dim=1)  # interpolated unit vectors, back on the sphere
-        fmaps = net.image_encoder(torch.cat([view.render_rgb, view.image]))  # 2B x C x h x w, one shared encoder
+        with net.amp(view.image):
+            fmaps = net.image_encoder(net.conv_layout(torch.cat([view.render_rgb, view.image]))).to(dtype)  # 2B x C x h x w
         f_ref, f_obs = fmaps.chunk(2)
         self.pyramid = CorrelationPyramid(f_ref, f_obs, num_levels=net.corr_levels, radius=net.corr_radius)
         B, _, h, w = f_ref.shape
@@ -163,7 +197,8 @@ class RecurrentCycle(CycleField):
             context_map = render_features(features.context, objects.points, self.X_c, self.valid_c, T_ref)
             self.hidden, self.context = split_context(context_map, net.hidden_dim)  # B x C x h x w each
         elif net.context_mode is ContextMode.TWO_D:
-            self.hidden, self.context = net.context_encoder(view.render_rgb)
+            with net.amp(view.image):
+                self.hidden, self.context = (x.to(dtype) for x in net.context_encoder(view.render_rgb))
         else:
             self.hidden, self.context = f_ref.new_zeros(B, net.hidden_dim, h, w), None
         self.grid8 = pixel_grid(h, w, dtype=f_ref.dtype, device=f_ref.device)
@@ -181,10 +216,13 @@ class RecurrentCycle(CycleField):
             self.flow8 = torch.where(self.valid_c[:, None], rectified.permute(0, 3, 1, 2), self.flow8)
         self.first = False
         flow8 = self.flow8.detach()  # as RAFT: no gradient through the lookup position
-        update = net.update_block(self.hidden, self.context, self.pyramid.lookup(self.grid8 + flow8.permute(0, 2, 3, 1)),
-                                  flow8)
-        self.hidden, self.flow8 = update.hidden, flow8 + update.delta_flow
-        flow = upsample_flow(self.flow8, update.mask, STRIDE)  # B x 2 x S x S
+        corr = self.pyramid.lookup(self.grid8 + flow8.permute(0, 2, 3, 1))
+        with net.amp(flow8):
+            update = net.update_block(self.hidden, self.context, corr, flow8)
+        dtype = flow8.dtype
+        self.hidden, self.flow8 = update.hidden, flow8 + update.delta_flow.to(dtype)
+        mask = None if update.mask is None else update.mask.to(dtype)
+        flow = upsample_flow(self.flow8, mask, STRIDE)  # B x 2 x S x S
         field = Field.of(view, flow)
         if self.desc_model is not None:
             field.weights = net.similarity(self.d_ref, self.desc_image, field.targets, view.solver_mask)  # Eq. 3
