@@ -20,6 +20,7 @@ defaults:
 # The LightningModule: the network, the loss and the renderer are passed in by rnnpose.train.
 module:
   _target_: rnnpose.lightning_modules.rnnpose_module.RNNPoseModule
+  seed: ${seed}                    # with the step and the rank: the descriptor loss's pixel sampling
   optimizer:
     _target_: torch.optim.Adam
     _partial_: true
@@ -34,7 +35,7 @@ renderer:                          # one per process; its EGL context is created
 
 task_name: train
 tags: []
-seed: 0
+seed: 0                            # global seed, and with step and rank the loss's sampling (data: data.seed)
 ckpt_path: null                    # resume from this checkpoint (or "last": <run dir>/checkpoints/last.ckpt)
 auto_resume: true                  # a run directory with checkpoints/last.ckpt resumes from it (SLURM requeue)
 evaluate: true                     # evaluate on the test split at the end: table + metrics.json

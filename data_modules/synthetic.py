@@ -34,7 +34,7 @@ LINEMOD_SIZE = (640, 480)
 
 
 class Split(str, enum.Enum):
-    TRAIN = "train"  # a random stream, seeded per DataLoader worker
+    TRAIN = "train"  # a stream without end: sample i of the stream is a function of (seed, i)
     VAL = "val"  # sample i is a function of (seed, i) alone
     TEST = "test"
 
@@ -67,9 +67,12 @@ class SyntheticPoseDataset(Dataset):
         renderer: renders the observed images (its lighting may be random; each sample passes its
             own generator, so validation and test samples stay fixed).
         length: samples per epoch.
-        split: `train` draws a fresh random stream; `val` / `test` are deterministic in `seed`
-            and the index, whatever the worker count.
-        seed: base seed of deterministic splits.
+        split: `train` is a stream: any index >= 0 is a sample, a function of (`seed`, index) and
+            of nothing else (the training sampler makes the index follow the global step and the
+            rank: `data_modules.synthetic_datamodule.StreamSampler`); `val` / `test` hold `length`
+            samples, deterministic in `seed` and the index. Either way the worker count and the
+            global RNG change nothing.
+        seed: base seed of all splits.
         patch_size: P, side of the observed patch in pixels.
         patch_padding: padding of the patch window around the object's projection at `T_init`
             (fraction of the projected bounding-box side, on each side).
@@ -130,15 +133,15 @@ class SyntheticPoseDataset(Dataset):
         return self.length
 
     def generator(self, index: int) -> torch.Generator:
+        """The source of all of sample `index`'s randomness."""
         if self.split is Split.TRAIN:
-            # torch's global generator is seeded per worker (and per epoch) by the DataLoader.
-            seed = int(torch.randint(0, 2**62, (1,)))
+            seed = int(np.random.SeedSequence([self.seed, index]).generate_state(1, np.uint64)[0])
         else:
             seed = (self.seed * 1_000_003 + index * 7_919 + (self.split is Split.TEST)) % 2**62
         return torch.Generator().manual_seed(seed)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        if not 0 <= index < self.length:
+        if index < 0 or (index >= self.length and self.split is not Split.TRAIN):
             raise IndexError(f"index {index} out of range for {self.length} samples")
         generator = self.generator(index)
         if self.split is Split.TRAIN:
@@ -185,7 +188,7 @@ class SyntheticPoseDataset(Dataset):
         if not mask.any():
             return None
         if self.augmentation is not None:
-            image = self.augmentation(image)
+            image = self._augment(image, generator)
         return {
             "image": image.float().contiguous(),
             "K": K.float(),
@@ -195,6 +198,12 @@ class SyntheticPoseDataset(Dataset):
             "mask_gt": mask,
             "depth_gt": torch.where(mask, depth, torch.zeros_like(depth)).float(),
         }
+
+    def _augment(self, image: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """The photometric augmentation, its draws (kornia's, from the global RNG) seeded by `generator`."""
+        with torch.random.fork_rng(devices=[]):  # the global RNG is left as it was
+            torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=generator)))
+            return self.augmentation(image)
 
     def _colour_gain(self, generator: torch.Generator) -> torch.Tensor:
         if self.colour_jitter <= 0:

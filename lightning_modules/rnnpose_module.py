@@ -13,6 +13,7 @@ import functools
 from typing import Any, Callable, Mapping
 
 import lightning as L
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -40,6 +41,8 @@ class RNNPoseModule(L.LightningModule):
         objects: the object registry; default: the DataModule's `objects`, read in `setup`.
         config: the composed run configuration as a plain dict, saved as a hyperparameter so
             that a checkpoint can rebuild its network and patch settings (`rnnpose.Refiner`).
+        seed: seeds each step's random choices (the descriptor loss's pixels) together with the
+            global step and the rank, so that a resumed run repeats the uninterrupted one.
     """
 
     def __init__(
@@ -51,6 +54,7 @@ class RNNPoseModule(L.LightningModule):
         renderer: Renderer | None = None,
         objects: ObjectRegistry | None = None,
         config: dict | None = None,
+        seed: int = 0,
     ) -> None:
         super().__init__()
         if config is not None and type(config) is not dict:
@@ -62,6 +66,7 @@ class RNNPoseModule(L.LightningModule):
         self.scheduler_factory = scheduler
         self._renderer = renderer
         self.objects = objects
+        self.seed = int(seed)
 
     @property
     def renderer(self) -> Renderer:
@@ -88,7 +93,7 @@ class RNNPoseModule(L.LightningModule):
         objects = self.objects.batch(batch["obj_index"]).to(self.device)
         output = self(batch, objects)
         total, terms = self.loss(output, objects, Pose.from_4x4(batch["T_gt"]), batch["K"], batch.get("depth_gt"),
-                                 batch.get("mask_gt"))
+                                 batch.get("mask_gt"), generator=self.step_generator())
         B = total.shape[0]
         self.log("train/loss", total.mean(), prog_bar=True, on_step=True, on_epoch=True, batch_size=B)
         failed = torch.stack([it.failed for cycle in output.cycles for it in cycle.iterations]).float().mean()
@@ -96,6 +101,12 @@ class RNNPoseModule(L.LightningModule):
         values["train/lm_failed"] = failed
         self.log_dict(values, on_step=True, on_epoch=True, batch_size=B)
         return total.mean()
+
+    def step_generator(self) -> torch.Generator:
+        """The generator of this step's random choices: seeded by (seed, global step, rank), not by
+        any state a checkpoint would have to carry."""
+        seed = np.random.SeedSequence([self.seed, self.global_step, self.global_rank]).generate_state(1, np.uint64)[0]
+        return torch.Generator(device=self.device).manual_seed(int(seed))
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["rnnpose_format"] = CHECKPOINT_FORMAT

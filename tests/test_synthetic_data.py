@@ -6,6 +6,7 @@ import torch
 import trimesh
 from torch.utils.data import DataLoader
 
+from rnnpose.data_modules.augment import PhotometricAugmentation
 from rnnpose.data_modules.gt_poses import sample_gt_pose, upper_hemisphere_rotation
 from rnnpose.data_modules.synthetic import LINEMOD_K, LINEMOD_SIZE, Occlusion, SampleError, SyntheticPoseDataset
 from rnnpose.data_modules.synthetic_datamodule import SyntheticDataModule
@@ -100,14 +101,16 @@ def test_evaluation_splits_are_deterministic_whatever_the_workers(objects, rende
     assert not torch.equal(other[0]["T_gt"], again[0]["T_gt"])
 
 
-def test_training_split_is_a_random_stream(objects, renderer):
-    dataset = _dataset(objects, renderer, split="train")
+def test_training_split_is_a_stream_of_seed_and_index(objects, renderer):
+    dataset = _dataset(objects, renderer, split="train", augmentation=PhotometricAugmentation())
     torch.manual_seed(0)
     first = dataset[0]
-    second = dataset[0]
-    assert not torch.equal(first["T_gt"], second["T_gt"])
-    torch.manual_seed(0)
-    assert torch.equal(dataset[0]["T_gt"], first["T_gt"])  # reproducible from the worker's seed
+    torch.manual_seed(1)
+    assert torch.equal(dataset[0]["image"], first["image"])  # the global RNG plays no part, augmentation included
+    assert not torch.equal(dataset[1]["T_gt"], first["T_gt"])
+    beyond = dataset[len(dataset) + 1]  # the stream goes on past one epoch
+    assert not torch.equal(beyond["T_gt"], dataset[1]["T_gt"])
+    assert not torch.equal(_dataset(objects, renderer, split="train", seed=1)[0]["T_gt"], first["T_gt"])
 
 
 def test_occluders_hide_part_of_the_object(objects, renderer):
