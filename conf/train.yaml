@@ -37,7 +37,7 @@ task_name: train
 tags: []
 seed: 0                            # global seed, and with step and rank the loss's sampling (data: data.seed)
 ckpt_path: null                    # resume from this checkpoint (or "last": <run dir>/checkpoints/last.ckpt)
-auto_resume: true                  # a run directory with checkpoints/last.ckpt resumes from it (SLURM requeue)
+auto_resume: true                  # a run directory with a checkpoint resumes from its newest (restart, SLURM requeue)
 evaluate: true                     # evaluate on the test split at the end: table + metrics.json
 eval_split: test
 optimized_metric: add_s_0.1d       # mean metric returned to Hydra sweepers (e.g. hydra/sweeper=optuna)

@@ -77,7 +77,8 @@ class EvaluationCallback(Callback):
     # --- state ---------------------------------------------------------------------------
     def state_dict(self) -> dict:
         return {"best_score": self.best_score, "best_path": self.best_path, "best_step": self.best_step,
-                "history": self.history, "evaluations": self.evaluations, "baselines": self.baseline_records}
+                "history": self.history, "evaluations": self.evaluations, "baselines": self.baseline_records,
+                "last_evaluated_step": self._last_evaluated_step}
 
     def load_state_dict(self, state_dict: dict) -> None:
         self.best_score, self.best_path = state_dict["best_score"], state_dict["best_path"]
@@ -85,6 +86,7 @@ class EvaluationCallback(Callback):
         self.history = list(state_dict.get("history", []))
         self.evaluations = list(state_dict.get("evaluations", []))
         self.baseline_records = dict(state_dict.get("baselines", {}))
+        self._last_evaluated_step = state_dict.get("last_evaluated_step")  # a run resumed there evaluates it once
 
     def folder(self, trainer: L.Trainer) -> Path:
         return Path(self.dirpath) if self.dirpath else Path(trainer.default_root_dir) / "checkpoints"

@@ -1,12 +1,11 @@
 # last.ckpt for resuming, the held-out evaluation that keeps best.ckpt by ADD(-S) 0.1d, LR monitor.
-model_checkpoint:
-  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+model_checkpoint:                  # last.ckpt: the newest state; the same command in the run directory resumes it
+  _target_: rnnpose.lightning_modules.checkpointing.LastCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
-  filename: epoch_{epoch:03d}
-  auto_insert_metric_name: false
-  save_last: true
-  save_top_k: 0                    # only last.ckpt; best.ckpt comes from the evaluation callback
-  every_n_epochs: 1
+  filename: last
+  every_n_train_steps: null        # N: every N steps (instead of the time interval)
+  every_n_minutes: 10              # at most this much training lost to a crash
+  save_on_signals: true            # SIGTERM (pre-emption) and Ctrl-C: save at the end of the step, then stop
 evaluation:
   _target_: rnnpose.lightning_modules.callbacks.EvaluationCallback
   split: val                       # a fixed held-out set of the DataModule

@@ -1,5 +1,7 @@
 # Metrics in <run dir>/csv/version_*/metrics.csv; images as PNG files in <run dir>/images.
+# A resumed run appends to its version's metrics.csv; every row is written when it is logged.
 csv:
-  _target_: lightning.pytorch.loggers.CSVLogger
+  _target_: rnnpose.lightning_modules.checkpointing.ContinuedCSVLogger
   save_dir: ${paths.output_dir}
   name: csv
+  flush_logs_every_n_steps: 1

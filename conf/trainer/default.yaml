@@ -18,3 +18,5 @@ num_sanity_val_steps: 1
 deterministic: false
 enable_progress_bar: true
 enable_model_summary: true
+plugins:                           # every checkpoint written whole: temporary file, fsync, rename
+  - _target_: rnnpose.lightning_modules.checkpointing.AtomicCheckpointIO

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import logging
 import os
+import secrets
+import string
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -16,7 +18,7 @@ from typing import Any, Iterator
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 log = logging.getLogger(__name__)
@@ -124,10 +126,10 @@ def use_trained_patch(cfg: DictConfig, node: DictConfig, prefix: str = "data.") 
 
 def resume_path(ckpt_path: str | None, output_dir: str | Path, auto_resume: bool) -> str | None:
     """The checkpoint to resume from: `ckpt_path` ("last": this run's last.ckpt), else with
-    `auto_resume` this run directory's `checkpoints/last.ckpt` if it exists (a requeued job).
-
-    An `hpc_ckpt_*.ckpt` in the run directory (Lightning's own SLURM requeue, saved on SIGUSR1)
-    is newer than last.ckpt: then None is returned and Lightning resumes from it.
+    `auto_resume` the newest checkpoint this run directory holds to resume from (a requeued or
+    restarted job): `checkpoints/last.ckpt`, or an `hpc_ckpt_*.ckpt` of Lightning's SLURM requeue
+    where that is newer. The path is always given to Lightning, which otherwise takes an
+    hpc_ckpt file only under SLURM.
     """
     output_dir = Path(output_dir)
     last = output_dir / "checkpoints" / "last.ckpt"
@@ -137,10 +139,51 @@ def resume_path(ckpt_path: str | None, output_dir: str | Path, auto_resume: bool
         return str(last)
     if ckpt_path:
         return str(ckpt_path)
-    if auto_resume and last.is_file() and not list(output_dir.glob("hpc_ckpt_*.ckpt")):
-        log.info("resuming from %s", last)
-        return str(last)
-    return None
+    if not auto_resume:
+        return None
+    candidates = [p for p in (last, *output_dir.glob("hpc_ckpt_*.ckpt")) if p.is_file()]
+    return str(max(candidates, key=lambda p: p.stat().st_mtime)) if candidates else None
+
+
+WANDB_RUN_ID = "wandb_run_id"  # in the run directory: the wandb run that a resumed run continues
+
+
+def instantiate_loggers(cfg: DictConfig | None, output_dir: str | Path, resuming: bool) -> list[Any]:
+    """The loggers of a `logger/` config, continuing this run directory's logs when `resuming`: a
+    `ContinuedCSVLogger` appends to its newest existing version, a wandb logger resumes the run
+    whose id is in `<output_dir>/wandb_run_id` (written when the run starts)."""
+    from lightning.pytorch.loggers import WandbLogger
+    from lightning.pytorch.utilities.rank_zero import rank_zero_only
+
+    from rnnpose.lightning_modules.checkpointing import ContinuedCSVLogger
+
+    loggers = []
+    for node in (cfg or {}).values():
+        if not isinstance(node, DictConfig) or "_target_" not in node:
+            continue
+        target, kwargs = get_class(node._target_), {}
+        if issubclass(target, ContinuedCSVLogger) and resuming and node.get("version") is None:
+            kwargs["version"] = _newest_version(Path(node.save_dir, node.get("name", "lightning_logs") or ""))
+        if issubclass(target, WandbLogger) and node.get("id") is None and rank_zero_only.rank == 0:
+            kwargs["id"] = _wandb_run_id(Path(output_dir), resuming)  # WandbLogger resumes an id ("allow")
+        loggers.append(instantiate(node, **kwargs))
+    return loggers
+
+
+def _newest_version(root: Path) -> int | None:
+    versions = [int(p.name.removeprefix("version_")) for p in root.glob("version_*")
+                if p.name.removeprefix("version_").isdigit()]
+    return max(versions, default=None)
+
+
+def _wandb_run_id(output_dir: Path, resuming: bool) -> str:
+    path = output_dir / WANDB_RUN_ID
+    if resuming and path.is_file():
+        return path.read_text().strip()
+    run_id = "".join(secrets.choice(string.ascii_lowercase + string.digits) for _ in range(8))  # as wandb's ids
+    output_dir.mkdir(parents=True, exist_ok=True)
+    path.write_text(run_id + "\n")
+    return run_id
 
 
 @contextmanager

@@ -4,6 +4,7 @@
     python -m rnnpose.train +experiment=quickstart            a small model on 2 CPU cores, ~13 minutes
     python -m rnnpose.train -m ablation=full,no_rect,...      the ablation table as a multirun
     python -m rnnpose.train ckpt_path=PATH                    resume a run
+    python -m rnnpose.train ... hydra.run.dir=DIR             the same command again resumes DIR's run
 
 Wiring only: the configs name every object (`_target_`), `train` builds and connects them.
 """
@@ -17,6 +18,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import logging  # noqa: E402
+import signal  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -33,11 +35,13 @@ from rnnpose.hydra_utils import (  # noqa: E402
     ddp_relaunch_under_multirun,
     instantiate_datamodule,
     instantiate_dict,
+    instantiate_loggers,
     plain,
     release_process_group,
     resume_path,
     select_device,
 )
+from rnnpose.lightning_modules.checkpointing import TrainingInterrupted  # noqa: E402
 from rnnpose.refiner import Refiner  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -48,22 +52,27 @@ warnings.filterwarnings("ignore", message="You passed in a `val_dataloader` but 
 def train(cfg: DictConfig) -> dict | None:
     """Fit the module of `cfg`, then (rank 0) evaluate on `cfg.eval_split` and write metrics.json.
 
-    Returns the metrics.json record, or None on other ranks or with `evaluate=false`.
+    A run directory that holds a checkpoint (`auto_resume`), or `ckpt_path`, resumes: weights,
+    optimiser, scheduler, step, callback states and the loggers' runs. Returns the metrics.json
+    record, or None on other ranks or with `evaluate=false`. Raises `TrainingInterrupted` after
+    saving the checkpoint when SIGTERM or SIGINT stopped the training.
     """
     L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
+    ckpt_path = resume_path(cfg.get("ckpt_path"), output_dir, cfg.get("auto_resume", False))
+    checkpoint = load_checkpoint(ckpt_path) if ckpt_path is not None else None  # a bad file fails here, naming it
     datamodule = instantiate_datamodule(cfg.data)
     net = instantiate(cfg.model)
     renderer = instantiate(cfg.renderer)
+    config = plain(cfg)
     module = instantiate(cfg.module, _partial_=True)(net=net, loss=instantiate(cfg.loss), renderer=renderer,
-                                                     config=plain(cfg))
+                                                     config=config)
+    if checkpoint is not None:
+        log.info("resuming from %s at step %d", ckpt_path, checkpoint["global_step"])
+        del checkpoint
     callbacks = instantiate_dict(cfg.get("callbacks"))
-    loggers = instantiate_dict(cfg.get("logger"))
+    loggers = instantiate_loggers(cfg.get("logger"), output_dir, resuming=ckpt_path is not None)
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
-
-    ckpt_path = resume_path(cfg.get("ckpt_path"), output_dir, cfg.get("auto_resume", False))
-    if ckpt_path is not None:
-        load_checkpoint(ckpt_path)  # a missing or corrupt file fails here, naming it
     try:
         with ddp_relaunch_under_multirun():
             trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
@@ -121,7 +130,11 @@ def _finish_loggers(loggers: list) -> None:
 
 @hydra.main(version_base="1.3", config_path="pkg://rnnpose.conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    record = train(cfg)
+    try:
+        record = train(cfg)
+    except TrainingInterrupted as stop:
+        log.warning("%s; the same command (in this run directory, %s) resumes from it", stop, cfg.paths.output_dir)
+        raise SystemExit(128 + (stop.signum or signal.SIGTERM)) from None
     if record is None:
         return None
     return record["mean"].get(cfg.optimized_metric)

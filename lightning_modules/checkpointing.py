@@ -1,0 +1,202 @@
+"""What a training run keeps when it is killed: whole checkpoint files, the newest checkpoint every
+few minutes (or steps) and on SIGTERM / Ctrl-C, and a CSV log that a resumed run continues.
+
+- `AtomicCheckpointIO` (the Trainer's `plugins`): every checkpoint the Trainer writes (last.ckpt,
+  best.ckpt, Lightning's hpc_ckpt) goes to a temporary file in the same folder, is fsynced and
+  renamed over the old one, so a kill during a save leaves the previous file whole.
+- `LastCheckpoint` (`callbacks.model_checkpoint`): `last.ckpt` every `every_n_train_steps` steps,
+  or else every `every_n_minutes`, when training ends, and when the process gets SIGTERM (SLURM
+  pre-emption, `kill`) or SIGINT (Ctrl-C): at the end of the step the ranks all-reduce the flag,
+  all save, and training stops with `TrainingInterrupted`.
+- `ContinuedCSVLogger`: Lightning's CSVLogger, except that a reused version folder keeps its
+  metrics.csv (Lightning's deletes it) and the rows of the resumed run are appended.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import os
+import signal
+from pathlib import Path
+from time import monotonic
+from typing import Any
+
+import lightning as L
+import torch
+from lightning.fabric.loggers.logger import rank_zero_experiment
+from lightning.pytorch.callbacks import Checkpoint
+from lightning.pytorch.loggers import CSVLogger
+from lightning.pytorch.loggers.csv_logs import ExperimentWriter
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+log = logging.getLogger(__name__)
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Checkpoints written whole or not at all: a temporary file beside the target, flushed and
+    fsynced, then `os.replace`d over it (an atomic rename on POSIX) and the folder fsynced.
+
+    Lightning's own writer stages the file in the system's temporary folder and moves it, which is
+    a copy into the existing file (truncated first) where that folder is on another file system,
+    and fsyncs nothing. Remote paths (`s3://...`) are left to Lightning.
+    """
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
+        if storage_options is not None or "://" in str(path):
+            return super().save_checkpoint(checkpoint, path, storage_options)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+        try:
+            with open(partial, "wb") as file:
+                torch.save(checkpoint, file)
+                file.flush()
+                os.fsync(file.fileno())
+            os.replace(partial, path)
+        except BaseException:
+            partial.unlink(missing_ok=True)
+            raise
+        folder = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)  # the rename itself reaches the disk
+        finally:
+            os.close(folder)
+
+
+class TrainingInterrupted(Exception):
+    """Training stopped on a signal after `path` was saved at `step` (`signum`: None on a rank that
+    did not receive it itself)."""
+
+    def __init__(self, signum: int | None, step: int, path: Path) -> None:
+        self.signum, self.step, self.path = signum, step, path
+        name = signal.Signals(signum).name if signum else "a stop signal on another rank"
+        super().__init__(f"{name} during training: saved {path} at step {step}")
+
+
+class LastCheckpoint(Checkpoint):
+    """Keep the newest training state as `<dirpath>/<filename>.ckpt`.
+
+    Saved every `every_n_train_steps` steps when that is set, else every `every_n_minutes` of
+    training (what a crash can lose); always when training ends; and, with `save_on_signals`, at
+    the end of the step during which the process got SIGTERM or SIGINT, after which training stops
+    with `TrainingInterrupted` (a second Ctrl-C stops at once, without saving). Under DDP the ranks
+    decide together at every step end (`reduce_boolean_decision`), so a signal that reached one rank
+    stops all of them at the same step, and each save is made by all ranks (rank 0 writes).
+    Lightning orders checkpoint callbacks last, so a save holds the state the other callbacks
+    reached in the same step.
+
+    Args:
+        dirpath: folder of the checkpoint; default `<default_root_dir>/checkpoints`.
+        filename: its name without `.ckpt`.
+        every_n_train_steps: save every N steps (takes over from `every_n_minutes`).
+        every_n_minutes: save when this much training time has passed since the last save (None: never).
+        save_on_signals: handle SIGTERM and SIGINT during training as above.
+    """
+
+    def __init__(self, dirpath: str | None = None, filename: str = "last", every_n_train_steps: int | None = None,
+                 every_n_minutes: float | None = 10.0, save_on_signals: bool = True) -> None:
+        if every_n_train_steps is not None and every_n_train_steps < 1:
+            raise ValueError(f"every_n_train_steps must be >= 1 or null, got {every_n_train_steps}")
+        if every_n_minutes is not None and every_n_minutes <= 0:
+            raise ValueError(f"every_n_minutes must be > 0 or null, got {every_n_minutes}")
+        self.dirpath, self.filename = dirpath, filename
+        self.every_n_train_steps, self.every_n_minutes = every_n_train_steps, every_n_minutes
+        self.save_on_signals = save_on_signals
+        self._signal: int | None = None
+        self._replaced: dict[int, Any] = {}
+        self._last_save = monotonic()
+
+    def path(self, trainer: L.Trainer) -> Path:
+        folder = Path(self.dirpath) if self.dirpath else Path(trainer.default_root_dir) / "checkpoints"
+        return folder / f"{self.filename}.ckpt"
+
+    def save(self, trainer: L.Trainer) -> Path:
+        """Save now (every rank must call it), then flush the loggers so the logs reach this step."""
+        path = self.path(trainer)
+        trainer.save_checkpoint(path, weights_only=False)
+        self._last_save = monotonic()
+        for logger in trainer.loggers:
+            logger.save()
+        if trainer.is_global_zero:
+            log.info("saved %s at step %d", path, trainer.global_step)
+        return path
+
+    # --- hooks ---------------------------------------------------------------------------
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._last_save, self._signal = monotonic(), None
+        if self.save_on_signals and not trainer.fast_dev_run:
+            self._install()  # after Lightning's own SIGTERM handler, which this one replaces while training
+
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch,
+                           batch_idx: int) -> None:
+        if trainer.fast_dev_run:
+            return
+        stop = trainer.strategy.reduce_boolean_decision(self._signal is not None, all=False)
+        if stop or self._due(trainer):
+            path = self.save(trainer)
+            if stop:
+                raise TrainingInterrupted(self._signal, trainer.global_step, path)
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._restore()
+        if not trainer.fast_dev_run:
+            self.save(trainer)
+
+    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
+        self._restore()
+
+    # --- internals -----------------------------------------------------------------------
+    def _due(self, trainer: L.Trainer) -> bool:
+        if self.every_n_train_steps is not None:
+            return trainer.global_step % self.every_n_train_steps == 0
+        if self.every_n_minutes is None:
+            return False
+        late = monotonic() - self._last_save >= 60.0 * self.every_n_minutes
+        return trainer.strategy.reduce_boolean_decision(late, all=False)  # clocks differ between ranks
+
+    def _install(self) -> None:
+        for signum in STOP_SIGNALS:
+            try:
+                self._replaced[signum] = signal.signal(signum, self._on_signal)
+            except ValueError:  # not the main thread: signals cannot be handled here
+                return
+
+    def _restore(self) -> None:
+        for signum, handler in self._replaced.items():
+            signal.signal(signum, handler)
+        self._replaced = {}
+
+    def _on_signal(self, signum: int, frame) -> None:
+        if self._signal is not None:
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt  # Ctrl-C twice: stop now
+            return
+        self._signal = signum
+        log.warning("%s: the checkpoint is saved at the end of this step, then training stops%s",
+                    signal.Signals(signum).name, " (Ctrl-C again: stop at once)" if signum == signal.SIGINT else "")
+
+
+class _ContinuingWriter(ExperimentWriter):
+    """Lightning's metrics.csv writer, continuing an existing file instead of deleting it."""
+
+    def _check_log_dir_exists(self) -> None:
+        if self._fs.isfile(self.metrics_file_path):
+            with self._fs.open(self.metrics_file_path, "r", newline="") as file:
+                self.metrics_keys = next(csv.reader(file), [])  # a new key rewrites the file with all rows
+
+
+class ContinuedCSVLogger(CSVLogger):
+    """Lightning's `CSVLogger` (same arguments) whose version folder, when it exists, is continued:
+    the resumed run appends to its metrics.csv. After a crash the steps trained again appear twice;
+    the later row of a step is the one of the run that went on."""
+
+    @property
+    @rank_zero_experiment
+    def experiment(self) -> ExperimentWriter:
+        if self._experiment is None:
+            self._fs.makedirs(self.root_dir, exist_ok=True)
+            self._experiment = _ContinuingWriter(log_dir=self.log_dir)
+        return self._experiment

@@ -1,0 +1,204 @@
+"""No training lost to a crash: last.ckpt every N steps or minutes and on SIGTERM / Ctrl-C, atomic
+checkpoint files, exact resumes in the run directory."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import os
+import signal
+import time
+
+import lightning as L
+import pytest
+import torch
+
+from hydra_helpers import TINY, composed
+from rnnpose.checkpoint import load_checkpoint
+from rnnpose.data_modules.synthetic_datamodule import StreamSampler
+from rnnpose.hydra_utils import WANDB_RUN_ID, instantiate_loggers, resume_path
+from rnnpose.lightning_modules import checkpointing
+from rnnpose.lightning_modules.callbacks import EvaluationCallback
+from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO, TrainingInterrupted
+from rnnpose.train import train
+
+FAST = ["logger=csv", "callbacks.evaluation.baselines=[]"]
+CLOCK = [0.0]  # minutes * 60, set by FakeClock
+
+
+def _train(run_dir, *overrides):
+    with composed("train", ["+experiment=quickstart", *TINY, *FAST, *overrides], run_dir) as cfg:
+        return train(cfg)
+
+
+class Probe(L.Callback):
+    """At the start of the step after `step` steps: send `signum` to this process, or else crash."""
+
+    def __init__(self, step: int, signum: int | None = None) -> None:
+        self.step, self.signum = step, signum
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if trainer.global_step == self.step:
+            if self.signum is None:
+                raise RuntimeError("simulated crash")
+            os.kill(os.getpid(), self.signum)
+
+
+class FakeClock(L.Callback):
+    """Four minutes of training a step (it runs before the checkpoint callback, which Lightning puts last)."""
+
+    def on_train_batch_end(self, trainer, *args) -> None:
+        CLOCK[0] = trainer.global_step * 240.0
+
+
+def _probe(**kwargs) -> list[str]:
+    return [f"+callbacks.probe._target_={__name__}.Probe", *(f"+callbacks.probe.{k}={v}" for k, v in kwargs.items())]
+
+
+@pytest.fixture
+def saves(monkeypatch) -> list[tuple[str, int]]:
+    """(file name, global step) of every checkpoint written, through the atomic writer."""
+    record = []
+    original = AtomicCheckpointIO.save_checkpoint
+
+    def spy(self, checkpoint, path, storage_options=None):
+        record.append((os.path.basename(path), checkpoint["global_step"]))
+        return original(self, checkpoint, path, storage_options)
+
+    monkeypatch.setattr(AtomicCheckpointIO, "save_checkpoint", spy)
+    return record
+
+
+def _evaluation_state(run_dir) -> dict:
+    callbacks = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")["callbacks"]
+    (state,) = [v for k, v in callbacks.items() if k.startswith("EvaluationCallback")]
+    return state
+
+
+def _csv_losses(run_dir) -> dict[int, float]:
+    """train/loss_step per step of metrics.csv; of a step logged twice (trained again after a crash), the later row."""
+    with open(run_dir / "csv" / "version_0" / "metrics.csv", newline="") as file:
+        return {int(r["step"]): float(r["train/loss_step"]) for r in csv.DictReader(file) if r["train/loss_step"]}
+
+
+# --- keeping the newest checkpoint ----------------------------------------------------------
+
+
+def test_last_checkpoint_every_n_train_steps(tmp_path, saves):
+    _train(tmp_path, "evaluate=false", "trainer.max_steps=5", "callbacks.model_checkpoint.every_n_train_steps=2")
+    assert [step for name, step in saves if name == "last.ckpt"] == [2, 4, 5]  # and when training ends
+
+
+def test_time_interval_is_the_default(tmp_path, saves, monkeypatch):
+    monkeypatch.setattr(checkpointing, "monotonic", lambda: CLOCK[0])
+    CLOCK[0] = 0.0
+    with composed("train", ["+experiment=quickstart"], tmp_path) as cfg:
+        assert cfg.callbacks.model_checkpoint.every_n_train_steps is None
+        assert cfg.callbacks.model_checkpoint.every_n_minutes == 10
+    _train(tmp_path, "evaluate=false", "trainer.max_steps=7", f"+callbacks.clock._target_={__name__}.FakeClock")
+    assert [step for name, step in saves if name == "last.ckpt"] == [3, 6, 7]  # 12 minutes, 12 more, the end
+
+
+def test_a_save_failing_half_way_leaves_the_previous_checkpoint(tmp_path, monkeypatch):
+    writer, path = AtomicCheckpointIO(), tmp_path / "checkpoints" / "last.ckpt"
+    writer.save_checkpoint({"global_step": 1, "weights": torch.arange(10_000.0)}, path)
+    real_save = torch.save
+
+    def half_then_fail(obj, file, *args, **kwargs):
+        buffer = io.BytesIO()
+        real_save(obj, buffer)
+        file.write(buffer.getvalue()[: buffer.tell() // 2])
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(torch, "save", half_then_fail)
+    with pytest.raises(OSError, match="No space left"):
+        writer.save_checkpoint({"global_step": 2, "weights": torch.zeros(10_000)}, path)
+    monkeypatch.undo()
+    checkpoint = torch.load(path, weights_only=True)
+    assert checkpoint["global_step"] == 1 and torch.equal(checkpoint["weights"], torch.arange(10_000.0))
+    assert [p.name for p in path.parent.iterdir()] == ["last.ckpt"]  # the partial file is gone
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_signal_saves_the_step_it_arrived_in_and_stops(signum, tmp_path):
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    with pytest.raises(TrainingInterrupted) as stop:  # the signal arrives during the third step
+        _train(tmp_path, "trainer.max_steps=20", *_probe(step=2, signum=int(signum)))
+    assert stop.value.signum == signum and stop.value.step == 3
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.ckpt")["global_step"] == 3
+    assert not (tmp_path / "metrics.json").exists()  # stopped: no final evaluation
+    assert {s: signal.getsignal(s) for s in handlers} == handlers
+
+
+# --- resuming -----------------------------------------------------------------------------
+
+
+def test_crash_and_resume_repeat_the_uninterrupted_run(tmp_path, caplog):
+    """Six steps straight, against: a checkpoint at step 3 (mid-epoch: 2 steps an epoch), a crash
+    after step 4, the same command again. Losses, evaluations and best checkpoint agree."""
+    settings = ["evaluate=false", "trainer.max_steps=6", "callbacks.model_checkpoint.every_n_train_steps=3",
+                "callbacks.evaluation.every_n_train_steps=2"]
+    straight, crashed = tmp_path / "straight", tmp_path / "crashed"
+    _train(straight, *settings)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        _train(crashed, *settings, *_probe(step=4))
+    with caplog.at_level(logging.INFO, logger="rnnpose.train"):
+        _train(crashed, *settings)
+    assert f"resuming from {crashed / 'checkpoints' / 'last.ckpt'} at step 3" in caplog.text
+
+    expected, resumed = _evaluation_state(straight), _evaluation_state(crashed)
+    assert [h["step"] for h in resumed["history"]] == [1, 2, 3, 4, 5, 6]
+    for a, b in zip(expected["history"], resumed["history"]):
+        assert b == pytest.approx(a, rel=1e-6, abs=1e-7)
+    assert [e["step"] for e in resumed["evaluations"]] == [2, 4, 6]
+    assert resumed["evaluations"] == expected["evaluations"]
+    assert (resumed["best_step"], resumed["best_score"]) == (expected["best_step"], expected["best_score"])
+    # the CSV logger went on in version_0; step 3 (0-based), lost in the crash, was logged again
+    assert _csv_losses(crashed) == pytest.approx(_csv_losses(straight), rel=1e-6)
+    assert sorted(p.name for p in (crashed / "csv").iterdir()) == ["version_0"]
+
+
+def test_stream_sampler_follows_the_step():
+    step = [0]
+    ranks = [StreamSampler(list(range(8)), 2, num_replicas=2, rank=r, step=lambda: step[0]) for r in (0, 1)]
+    assert len(ranks[0]) == 4  # 2 steps of batch 2 an epoch
+    assert list(ranks[0]) == [0, 1, 4, 5] and list(ranks[1]) == [2, 3, 6, 7]
+    step[0] = 3  # resumed in the middle of the second epoch: its last step only
+    assert list(ranks[0]) == [12, 13] and list(ranks[1]) == [14, 15]
+    alone = StreamSampler(list(range(8)), 2)  # no trainer: the epochs follow one another
+    assert list(alone) == list(range(8)) and list(alone) == list(range(8, 16))
+    with pytest.raises(ValueError, match="no batch of 4"):
+        StreamSampler(list(range(3)), 4)
+
+
+def test_newest_checkpoint_of_the_run_directory_resumes(tmp_path):
+    last, hpc = tmp_path / "checkpoints" / "last.ckpt", tmp_path / "hpc_ckpt_1.ckpt"
+    last.parent.mkdir()
+    last.write_bytes(b"last")
+    hpc.write_bytes(b"hpc")
+    os.utime(hpc, (time.time() - 60, time.time() - 60))  # left over from an earlier SLURM job
+    assert resume_path(None, tmp_path, auto_resume=True) == str(last)
+    os.utime(hpc, (time.time() + 60, time.time() + 60))  # Lightning's requeue saved it after last.ckpt
+    assert resume_path(None, tmp_path, auto_resume=True) == str(hpc)
+    assert resume_path(None, tmp_path, auto_resume=False) is None
+
+
+def test_wandb_run_id_is_kept_in_the_run_directory(tmp_path):
+    with composed("train", ["logger=wandb"], tmp_path) as cfg:
+        (first,) = instantiate_loggers(cfg.logger, tmp_path, resuming=False)
+        (resumed,) = instantiate_loggers(cfg.logger, tmp_path, resuming=True)
+        (fresh,) = instantiate_loggers(cfg.logger, tmp_path, resuming=False)
+    assert first._wandb_init["id"] == resumed._wandb_init["id"] != fresh._wandb_init["id"]
+    assert resumed._wandb_init["resume"] == "allow"
+    assert (tmp_path / WANDB_RUN_ID).read_text().strip() == fresh._wandb_init["id"]
+
+
+def test_final_evaluation_of_the_best_and_of_the_last_weights(tmp_path, monkeypatch):
+    monkeypatch.setattr(EvaluationCallback, "_improves", lambda self, score: self.best_score is None)
+    record = _train(tmp_path, "trainer.max_steps=3", "callbacks.evaluation.every_n_train_steps=1")
+    assert record["weights"] == {"checkpoint": "best", "step": 1}
+    assert record["last"]["weights"] == {"checkpoint": "last", "step": 3} and set(record["last"]["mean"])
+    assert json.loads((tmp_path / "metrics.json").read_text()) == record
+    assert json.loads((tmp_path / "final_last" / "metrics.json").read_text())["weights"] == record["last"]["weights"]
