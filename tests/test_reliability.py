@@ -1,5 +1,6 @@
 """No training lost to a crash: last.ckpt every N steps or minutes and on SIGTERM / Ctrl-C, atomic
-checkpoint files, exact resumes in the run directory."""
+checkpoint files, exact resumes in the run directory; and inputs that used to compose silently
+fail naming their keys."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import io
 import json
 import logging
 import os
+import re
 import signal
 import time
 
@@ -16,7 +18,7 @@ import pytest
 import torch
 
 from hydra_helpers import TINY, composed
-from rnnpose.checkpoint import load_checkpoint
+from rnnpose.checkpoint import CheckpointError, load_checkpoint
 from rnnpose.data_modules.synthetic_datamodule import StreamSampler
 from rnnpose.hydra_utils import WANDB_RUN_ID, instantiate_loggers, resume_path
 from rnnpose.lightning_modules import checkpointing
@@ -202,3 +204,83 @@ def test_final_evaluation_of_the_best_and_of_the_last_weights(tmp_path, monkeypa
     assert record["last"]["weights"] == {"checkpoint": "last", "step": 3} and set(record["last"]["mean"])
     assert json.loads((tmp_path / "metrics.json").read_text()) == record
     assert json.loads((tmp_path / "final_last" / "metrics.json").read_text())["weights"] == record["last"]["weights"]
+
+
+# --- inputs that fail clearly -------------------------------------------------------------
+
+
+def test_training_set_smaller_than_a_batch_fails_naming_the_keys(tmp_path):
+    with pytest.raises(ValueError, match=r"data.train_size=1 holds no training batch of data.batch_size=2"):
+        _train(tmp_path, "data.train_size=1")
+    assert not (tmp_path / "metrics.json").exists()
+
+
+def test_zero_max_steps_fails_naming_the_key(tmp_path):
+    with pytest.raises(ValueError, match=r"trainer.max_steps=0 trains nothing"):
+        _train(tmp_path, "trainer.max_steps=0")
+    assert not (tmp_path / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("task", ["train", "evaluate"])
+def test_zero_cycles_fail_clearly(task, tmp_path):
+    with pytest.raises(Exception, match=r"num_cycles and num_iterations must be >= 1, got 0"):
+        if task == "train":
+            _train(tmp_path, "model.num_cycles=0")
+        else:
+            _evaluate(tmp_path, "refiner=oracle", "model.num_cycles=0")
+
+
+def _evaluate(run_dir, *overrides):
+    from rnnpose.evaluate import run
+
+    with composed("evaluate", ["data.test_size=2", "data.patch_size=64", "data.objects.num_points=128",
+                               "data.num_workers=0", *overrides], run_dir) as cfg:
+        return run(cfg)
+
+
+@pytest.mark.parametrize("task", ["train", "evaluate"])
+def test_unknown_split_fails_clearly(task, tmp_path):
+    with pytest.raises(ValueError, match=r"split='foo': choose val or test"):
+        _train(tmp_path, "eval_split=foo") if task == "train" else _evaluate(tmp_path, "refiner=identity", "split=foo")
+    assert not (tmp_path / "checkpoints").exists()  # before any training
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+@pytest.mark.parametrize("task", ["train", "evaluate"])
+def test_cuda_without_a_gpu_fails_clearly(task, tmp_path):
+    with pytest.raises(ValueError, match=r"device=cuda but this machine has no CUDA GPU"):
+        _train(tmp_path, "device=cuda") if task == "train" else _evaluate(tmp_path, "refiner=identity", "device=cuda")
+    assert not (tmp_path / "checkpoints").exists()
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A run directory trained for 2 steps with the small network (update_block.hidden_dim 64)."""
+    run_dir = tmp_path_factory.mktemp("trained")
+    _train(run_dir, "evaluate=false")
+    return run_dir
+
+
+def test_resume_with_another_network_names_the_difference(trained, tmp_path):
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    (run_dir / "checkpoints" / "last.ckpt").write_bytes((trained / "checkpoints" / "last.ckpt").read_bytes())
+    with pytest.raises(CheckpointError) as error:
+        _train(run_dir, "trainer.max_steps=4", "model.field.update_block.hidden_dim=128")
+    message = str(error.value)
+    assert message.startswith(f"checkpoint {run_dir / 'checkpoints' / 'last.ckpt'} was trained with ")
+    assert "model.field.update_block.hidden_dim=64, this run has 128" in message
+    assert "\n" not in message and "size mismatch" not in message
+
+
+def test_checkpoint_without_a_config_names_the_mismatch(trained, tmp_path):
+    checkpoint = load_checkpoint(trained / "checkpoints" / "last.ckpt")
+    del checkpoint["hyper_parameters"]["config"]
+    path = tmp_path / "no_config.ckpt"
+    torch.save(checkpoint, path)
+    with pytest.raises(CheckpointError) as error:
+        _train(tmp_path / "run", f"ckpt_path={path}", "model.field.update_block.hidden_dim=128")
+    message = str(error.value)
+    assert "no_config.ckpt holds no run configuration and does not fit this run's network" in message
+    assert re.search(r": net\.\S+ is [\d x]+ there and [\d x]+ here \(\d+ tensors of other shapes", message)
+    assert "\n" not in message

@@ -59,3 +59,59 @@ def network_state_dict(checkpoint: dict[str, Any], prefix: str = NET_PREFIX) -> 
     if not state:
         raise CheckpointError(f"the checkpoint's state_dict has no entries under {prefix!r}")
     return state
+
+
+def check_resumable(checkpoint: dict[str, Any], path: str | Path, config: dict[str, Any],
+                    state_dict: dict[str, torch.Tensor], section: str = "model") -> None:
+    """Fail in one line where `checkpoint` cannot continue this run's training.
+
+    With a saved run configuration, its `section` (the network) must equal `config`'s: the
+    differences are named (`model.field.update_block.hidden_dim=64, this run has 128`, and the
+    values interpolated from it). Keys that only one side has are left out (an option added
+    later, with a default). Without one, the checkpoint's weights must have the names and shapes
+    of `state_dict` (the LightningModule's).
+
+    Raises CheckpointError.
+    """
+    saved = checkpoint_config(checkpoint)
+    if saved is not None:
+        differences = _differences(saved.get(section), config.get(section), section)
+        if differences:
+            named = "; ".join(f"{key}={_brief(theirs)}, this run has {_brief(ours)}" for key, theirs, ours in
+                              differences[:3])
+            more = f" (and {len(differences) - 3} more)" if len(differences) > 3 else ""
+            raise CheckpointError(f"checkpoint {path} was trained with {named}{more}: resume with the checkpoint's "
+                                  "settings, or train in a new run directory")
+        return
+    weights = checkpoint["state_dict"]
+    missing, unexpected = sorted(state_dict.keys() - weights.keys()), sorted(weights.keys() - state_dict.keys())
+    reshaped = [k for k in state_dict.keys() & weights.keys() if tuple(weights[k].shape) != tuple(state_dict[k].shape)]
+    if missing or unexpected or reshaped:
+        if reshaped:
+            key = sorted(reshaped)[0]
+            first = f"{key} is {_shape(weights[key])} there and {_shape(state_dict[key])} here"
+        else:
+            first = f"{(missing or unexpected)[0]} is {'missing there' if missing else 'not in this network'}"
+        raise CheckpointError(f"checkpoint {path} holds no run configuration and does not fit this run's network: "
+                              f"{first} ({len(reshaped)} tensors of other shapes, {len(missing)} missing, "
+                              f"{len(unexpected)} unknown)")
+
+
+def _differences(saved: Any, current: Any, key: str) -> list[tuple[str, Any, Any]]:
+    """(dotted key, saved value, current value) where two plain config trees differ."""
+    if isinstance(saved, dict) and isinstance(current, dict):
+        found = []
+        for name in sorted(saved.keys() & current.keys()):
+            found += _differences(saved[name], current[name], f"{key}.{name}")
+        return found
+    return [] if saved == current else [(key, saved, current)]
+
+
+def _brief(value: Any) -> str:
+    if isinstance(value, dict):
+        return value.get("_target_", "{...}")
+    return str(value)
+
+
+def _shape(tensor: torch.Tensor) -> str:
+    return " x ".join(map(str, tensor.shape)) or "a scalar"

@@ -83,6 +83,13 @@ def select_device(device: str) -> torch.device:
     return chosen
 
 
+def check_split(datamodule, split: str, key: str = "split") -> None:
+    """Fail, naming `key`, where `split` is not a split that `datamodule` can evaluate (as
+    `rnnpose.evaluation.evaluate_split` would, but before a training rather than after it)."""
+    if split not in ("train", "val", "test") or not callable(getattr(datamodule, f"{split}_dataloader", None)):
+        raise ValueError(f"{key}={split!r}: choose val or test (the splits of {type(datamodule).__name__})")
+
+
 REFINERS = ("learned", "identity", "oracle", "classical")
 PATCH_KEYS = ("patch_size", "patch_padding")
 
@@ -143,6 +150,18 @@ def resume_path(ckpt_path: str | None, output_dir: str | Path, auto_resume: bool
         return None
     candidates = [p for p in (last, *output_dir.glob("hpc_ckpt_*.ckpt")) if p.is_file()]
     return str(max(candidates, key=lambda p: p.stat().st_mtime)) if candidates else None
+
+
+def check_training_length(cfg: DictConfig, world_size: int) -> None:
+    """Fail, naming the keys, where a training would run no step and leave an untrained network."""
+    for key in ("max_steps", "max_epochs"):
+        if cfg.trainer.get(key) == 0:
+            raise ValueError(f"trainer.{key}=0 trains nothing; give a positive number (or -1 for no limit)")
+    size, batch = cfg.data.get("train_size"), cfg.data.get("batch_size")
+    if isinstance(size, int) and isinstance(batch, int) and size < batch * world_size:
+        raise ValueError(f"data.train_size={size} holds no training batch of data.batch_size={batch} on each of "
+                         f"{world_size} process(es) (an incomplete batch is dropped): make data.train_size at least "
+                         f"{batch * world_size}")
 
 
 WANDB_RUN_ID = "wandb_run_id"  # in the run directory: the wandb run that a resumed run continues

@@ -28,9 +28,11 @@ from hydra.utils import instantiate  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.checkpoint import load_checkpoint, network_state_dict  # noqa: E402
+from rnnpose.checkpoint import check_resumable, load_checkpoint, network_state_dict  # noqa: E402
 from rnnpose.evaluation import evaluate_split, table, write_metrics  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
+    check_split,
+    check_training_length,
     choice,
     ddp_relaunch_under_multirun,
     instantiate_datamodule,
@@ -59,20 +61,26 @@ def train(cfg: DictConfig) -> dict | None:
     """
     L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
+    if cfg.evaluate:
+        select_device(cfg.device)  # fail now, not after the training
     ckpt_path = resume_path(cfg.get("ckpt_path"), output_dir, cfg.get("auto_resume", False))
     checkpoint = load_checkpoint(ckpt_path) if ckpt_path is not None else None  # a bad file fails here, naming it
     datamodule = instantiate_datamodule(cfg.data)
+    if cfg.evaluate:
+        check_split(datamodule, cfg.eval_split, key="eval_split")
     net = instantiate(cfg.model)
     renderer = instantiate(cfg.renderer)
     config = plain(cfg)
     module = instantiate(cfg.module, _partial_=True)(net=net, loss=instantiate(cfg.loss), renderer=renderer,
                                                      config=config)
     if checkpoint is not None:
+        check_resumable(checkpoint, ckpt_path, config, module.state_dict())
         log.info("resuming from %s at step %d", ckpt_path, checkpoint["global_step"])
         del checkpoint
     callbacks = instantiate_dict(cfg.get("callbacks"))
     loggers = instantiate_loggers(cfg.get("logger"), output_dir, resuming=ckpt_path is not None)
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    check_training_length(cfg, trainer.world_size)
     try:
         with ddp_relaunch_under_multirun():
             trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
