@@ -17,6 +17,7 @@ from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryV
 from hydra_helpers import REPO, TINY, composed, group_options
 from rnnpose.geometry.perturb import PoseNoise
 from rnnpose.hydra_utils import instantiate_datamodule, instantiate_dict, plain
+from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO
 from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
 from rnnpose.losses import RNNPoseLoss
 from rnnpose.models import ContextMode, DISField, OracleField, RecurrentField, RefinementLoop
@@ -103,8 +104,18 @@ def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_pa
     assert cfg.model.field.update_block.hidden_dim == 64  # the small network
     assert isinstance(trainer, L.Trainer) and trainer.max_steps == 2
     if experiment.startswith("ablation_"):
-        with composed("train", [f"ablation={experiment.removeprefix('ablation_')}"], tmp_path) as direct:
-            assert direct.model.field.rectify == cfg.model.field.rectify and direct.loss == cfg.loss
+        with composed("train", ["+experiment=quickstart", *TINY, f"ablation={experiment.removeprefix('ablation_')}"],
+                      tmp_path) as direct:
+            assert direct.model == cfg.model and direct.loss == cfg.loss
+
+
+@pytest.mark.parametrize("overrides", [["ablation=[no_rect,no_lma]"],
+                                       ["+experiment=[quickstart,ablation_no_rect,ablation_no_lma]"],
+                                       ["+experiment=[quickstart,ablation_no_rect]", "ablation=no_lma"]])
+def test_ablations_combine(overrides, tmp_path):
+    with composed("train", overrides, tmp_path) as cfg:
+        assert cfg.model.field.rectify is False and cfg.loss.w_ma == 0.0
+        assert cfg.loss.w_corr == 0.5 and cfg.model.field.context_mode == "3d"  # nothing else switched off
 
 
 SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"}
@@ -143,7 +154,7 @@ def test_trainer_option_composes(trainer, tmp_path):
         if trainer in ("ddp", "gpu") and not torch.cuda.is_available():
             return  # composes; a GPU trainer cannot be built here
         built = instantiate(cfg.trainer, logger=False)
-    assert isinstance(built, L.Trainer)
+    assert isinstance(built, L.Trainer) and isinstance(built.strategy.checkpoint_io, AtomicCheckpointIO)
     if trainer == "ddp_cpu":
         assert built.num_devices == 2 and built.strategy.process_group_backend == "gloo"
 

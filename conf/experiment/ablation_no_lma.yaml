@@ -1,4 +1,6 @@
 # @package _global_
 # python -m rnnpose.train +experiment=ablation_no_lma   (compose: +experiment=[quickstart,ablation_no_lma])
+# The ablation's config is included, not selected in the ablation group, so that experiments
+# combine: +experiment=[quickstart,ablation_no_rect,ablation_no_lma] (or ablation=[no_rect,no_lma]).
 defaults:
-  - override /ablation: no_lma
+  - /ablation/no_lma
