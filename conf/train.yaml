@@ -43,3 +43,5 @@ eval_split: test
 optimized_metric: add_s_0.1d       # mean metric returned to Hydra sweepers (e.g. hydra/sweeper=optuna)
 device: auto                       # device of the final evaluation
 num_figures: 8                     # overlays/<object>.png of the final evaluation
+final_baselines: [identity, classical]   # evaluated on the same test set, beside the trained network
+test_noises: {}                    # the test set again under these initial-pose noises (metrics_<name>.json)

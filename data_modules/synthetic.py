@@ -40,6 +40,23 @@ class Split(str, enum.Enum):
 
 
 @dataclass(frozen=True)
+class NoiseCurriculum:
+    """Smaller initial-pose errors first: the training noise's sigmas are scaled by `start` at the
+    stream's first sample, rising linearly to 1 at sample `samples` (a step-for-step function of
+    the stream index, so resumes and DataLoader workers agree)."""
+
+    start: float = 0.3
+    samples: int = 2000
+
+    def __post_init__(self):
+        if not 0 < self.start <= 1 or self.samples < 1:
+            raise ValueError(f"a noise curriculum needs 0 < start <= 1 and samples >= 1, got {self}")
+
+    def scale(self, index: int) -> float:
+        return self.start + (1.0 - self.start) * min(1.0, index / self.samples)
+
+
+@dataclass(frozen=True)
 class Occlusion:
     """Occluders in front of the object.
 
@@ -80,6 +97,7 @@ class SyntheticPoseDataset(Dataset):
         distance: range of the object's depth in metres.
         rotation: `uniform` on SO(3) or `upper_hemisphere` viewpoints.
         noise: initial-pose noise (`DEEPIM_TRAIN` or `PAPER_ROBUST`).
+        curriculum: training split only: the noise scaled along the stream (`NoiseCurriculum`).
         backgrounds: background sampler.
         occlusion: occluder settings, or None for none.
         augmentation: photometric augmentation, or None.
@@ -101,6 +119,7 @@ class SyntheticPoseDataset(Dataset):
         distance: tuple[float, float] = (0.5, 1.5),
         rotation: RotationSampling | str = RotationSampling.UNIFORM,
         noise: PoseNoise = DEEPIM_TRAIN,
+        curriculum: NoiseCurriculum | None = None,
         backgrounds: BackgroundSampler | None = None,
         occlusion: Occlusion | None = Occlusion(),
         augmentation: PhotometricAugmentation | None = None,
@@ -123,6 +142,7 @@ class SyntheticPoseDataset(Dataset):
         self.distance = tuple(distance)
         self.rotation = RotationSampling(rotation)
         self.noise = noise
+        self.curriculum = curriculum if self.split is Split.TRAIN else None
         self.backgrounds = backgrounds or BackgroundSampler()
         self.occlusion = occlusion
         self.augmentation = augmentation
@@ -148,18 +168,19 @@ class SyntheticPoseDataset(Dataset):
             obj_index = int(torch.randint(len(self.objects), (1,), generator=generator))
         else:
             obj_index = index % len(self.objects)  # balanced, fixed evaluation sets
+        noise = self.noise if self.curriculum is None else self.noise.scaled(self.curriculum.scale(index))
         for _ in range(self.max_tries):
-            sample = self._draw(obj_index, generator)
+            sample = self._draw(obj_index, generator, noise)
             if sample is not None:
                 return sample
         raise SampleError(f"no sample of object {self.objects[obj_index].name!r} came into view in "
                           f"{self.max_tries} draws; check the distance range and the camera")
 
     # ------------------------------------------------------------------------------------
-    def _draw(self, obj_index: int, generator: torch.Generator) -> dict[str, torch.Tensor] | None:
+    def _draw(self, obj_index: int, generator: torch.Generator, noise: PoseNoise) -> dict[str, torch.Tensor] | None:
         obj = self.objects[obj_index]
         T_gt = sample_gt_pose(self.camera, obj.diameter, generator, self.distance, self.rotation)
-        T_init = perturb_pose(T_gt, self.noise, generator)
+        T_init = perturb_pose(T_gt, noise, generator)
         points = obj.points.to(torch.float64)
         try:
             box = zoom_in_window(T_init.unsqueeze(0), self.camera, points[None], padding=self.patch_padding)

@@ -19,7 +19,7 @@ from rnnpose.render.pyrender_backend import PyrenderRenderer
 
 from .augment import PhotometricAugmentation
 from .backgrounds import BackgroundSampler
-from .synthetic import LINEMOD_K, LINEMOD_SIZE, Occlusion, Split, SyntheticPoseDataset
+from .synthetic import LINEMOD_K, LINEMOD_SIZE, NoiseCurriculum, Occlusion, Split, SyntheticPoseDataset
 
 log = logging.getLogger(__name__)
 
@@ -119,6 +119,7 @@ class SyntheticDataModule(L.LightningDataModule):
         patch_size, patch_padding, image_size, K, distance, rotation, colour_jitter, max_tries:
             see `SyntheticPoseDataset`.
         train_noise, eval_noise: initial-pose noise of the training and of the evaluation splits.
+        curriculum: the training noise scaled up along the stream, small errors first (None: none).
         lighting: lighting of the observed renders (random by default).
         background_dir: optional folder of user images mixed into the backgrounds.
         occlusion: occluder settings (None disables occluders).
@@ -142,6 +143,7 @@ class SyntheticDataModule(L.LightningDataModule):
         rotation: str = "uniform",
         train_noise: PoseNoise = DEEPIM_TRAIN,
         eval_noise: PoseNoise = PAPER_ROBUST,
+        curriculum: NoiseCurriculum | None = None,
         lighting: Lighting | None = None,
         background_dir: str | None = None,
         occlusion: Occlusion | None = Occlusion(),
@@ -154,6 +156,7 @@ class SyntheticDataModule(L.LightningDataModule):
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.sizes = {Split.TRAIN: train_size, Split.VAL: val_size, Split.TEST: test_size}
         self.noise = {Split.TRAIN: train_noise, Split.VAL: eval_noise, Split.TEST: eval_noise}
+        self.curriculum = curriculum
         lighting = lighting or Lighting(ambient=(0.3, 0.7), camera_light=(0.8, 2.0), num_directional=2,
                                         num_point=1)
         self.renderer = PyrenderRenderer(lighting=lighting)
@@ -183,10 +186,18 @@ class SyntheticDataModule(L.LightningDataModule):
                 length=self.sizes[split],
                 split=split,
                 noise=self.noise[split],
+                curriculum=self.curriculum if split is Split.TRAIN else None,
                 augmentation=self.augmentation if split is Split.TRAIN else None,
                 **self.common,
             )
         return self.datasets[split]
+
+    def use_eval_noise(self, noise: PoseNoise) -> None:
+        """Draw the validation and test sets' initial poses from `noise` from now on (the same
+        objects and ground-truth poses; the patches follow the new initial poses)."""
+        for split in (Split.VAL, Split.TEST):
+            self.noise[split] = noise
+            self.datasets.pop(split, None)
 
     def _loader(self, split: Split, sampler: StreamSampler | None = None) -> DataLoader:
         return (DataLoader if sampler is None else StreamLoader)(

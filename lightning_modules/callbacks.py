@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from pathlib import Path
 
 import lightning as L
@@ -22,8 +23,6 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import WandbLogger
 
 from rnnpose.evaluation import METRIC_KEYS, evaluate, metrics_record, table, write_metrics
-from rnnpose.models.classical_flow import DISField
-from rnnpose.models.loop import RefinementLoop
 from rnnpose.refiner import Refiner
 from rnnpose.visualize import contact_sheet
 
@@ -39,6 +38,8 @@ class EvaluationCallback(Callback):
     Args:
         split: the DataModule split (`val` or `test`; its `<split>_dataloader()` is used).
         every_n_train_steps: evaluation period in training steps (training's end is always evaluated).
+        every_n_minutes: an evaluation period in minutes of training instead (or as well), for runs
+            that a time budget ends (rank 0's clock decides, for every rank).
         monitor: the mean metric that selects the best checkpoint (one of METRIC_KEYS).
         mode: `max` or `min`.
         dirpath: folder of `best.ckpt` and the JSON files; default `<default_root_dir>/checkpoints`.
@@ -48,7 +49,8 @@ class EvaluationCallback(Callback):
         num_figures: refinement figures (one per object) logged per evaluation.
     """
 
-    def __init__(self, split: str = "val", every_n_train_steps: int = 1000, monitor: str = "add_s_0.1d",
+    def __init__(self, split: str = "val", every_n_train_steps: int | None = 1000,
+                 every_n_minutes: float | None = None, monitor: str = "add_s_0.1d",
                  mode: str = "max", dirpath: str | None = None, filename: str = "best",
                  max_samples: int | None = None, baselines: tuple[str, ...] = ("identity", "classical"),
                  num_figures: int = 4) -> None:
@@ -56,12 +58,17 @@ class EvaluationCallback(Callback):
             raise ValueError(f"monitor must be one of {METRIC_KEYS}, got {monitor!r}")
         if mode not in ("max", "min"):
             raise ValueError(f"mode must be 'max' or 'min', got {mode!r}")
-        if every_n_train_steps < 1:
-            raise ValueError(f"every_n_train_steps must be >= 1, got {every_n_train_steps}")
+        if every_n_train_steps is not None and every_n_train_steps < 1:
+            raise ValueError(f"every_n_train_steps must be >= 1 (or null), got {every_n_train_steps}")
+        if every_n_minutes is not None and not every_n_minutes > 0:
+            raise ValueError(f"every_n_minutes must be > 0 (or null), got {every_n_minutes}")
         unknown = set(baselines) - {"identity", "classical"}
         if unknown:
             raise ValueError(f"unknown baselines {sorted(unknown)}; choose from identity, classical")
-        self.split, self.every_n_train_steps = split, int(every_n_train_steps)
+        self.split = split
+        self.every_n_train_steps = None if every_n_train_steps is None else int(every_n_train_steps)
+        self.every_n_seconds = None if every_n_minutes is None else 60.0 * float(every_n_minutes)
+        self._next_due: float | None = None
         self.monitor, self.mode = monitor, mode
         self.dirpath, self.filename, self.max_samples = dirpath, filename, max_samples
         self.baselines, self.num_figures = tuple(baselines), int(num_figures)
@@ -101,14 +108,22 @@ class EvaluationCallback(Callback):
                     log.info("held-out baseline %s (%s split): add_s_0.1d %.2f, auc_add_s %.2f", name, self.split,
                              self.baseline_records[name]["mean"]["add_s_0.1d"] or 0.0,
                              self.baseline_records[name]["mean"]["auc_add_s"] or 0.0)
+        self._next_due = None if self.every_n_seconds is None else time.monotonic() + self.every_n_seconds
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx: int) -> None:
         values = {k[: -len("_step")]: float(v) for k, v in trainer.callback_metrics.items()
                   if k.startswith("train/") and k.endswith("_step")}
         if values:
             self.history.append({"step": trainer.global_step, **values})
-        if trainer.global_step % self.every_n_train_steps == 0:
+        if self._due(trainer):
             self.run(trainer, pl_module)
+
+    def _due(self, trainer: L.Trainer) -> bool:
+        by_steps = self.every_n_train_steps is not None and trainer.global_step % self.every_n_train_steps == 0
+        by_clock = self._next_due is not None and time.monotonic() >= self._next_due
+        if self._next_due is not None and trainer.world_size > 1:
+            by_clock = bool(trainer.strategy.broadcast(by_clock, src=0))
+        return by_steps or by_clock
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self._last_evaluated_step != trainer.global_step and trainer.global_step > 0:
@@ -122,6 +137,8 @@ class EvaluationCallback(Callback):
         pl_module.net.train()
         step = trainer.global_step
         self._last_evaluated_step = step
+        if self.every_n_seconds is not None:
+            self._next_due = time.monotonic() + self.every_n_seconds
         for logger in trainer.loggers:  # not pl_module.log: this also runs when training ends
             logger.log_metrics({f"eval/{k}": math.nan if v is None else float(v) for k, v in record["mean"].items()},
                                step=step)
@@ -162,13 +179,7 @@ class EvaluationCallback(Callback):
 
     @staticmethod
     def _baseline(name: str, pl_module: L.LightningModule) -> Refiner:
-        if name == "identity":
-            return Refiner.identity()
-        net: RefinementLoop = pl_module.net
-        loop = RefinementLoop(field=DISField(), num_cycles=net.num_cycles, num_iterations=net.num_iterations,
-                              crop_size=net.crop_size, crop_padding=net.crop_padding, lm_steps=net.lm_steps,
-                              lm_damping=net.lm_damping, solver_stride=net.solver_stride)
-        return Refiner(loop, renderer=pl_module.renderer, device=pl_module.device, name="classical")
+        return Refiner.baseline_like(name, pl_module.net, renderer=pl_module.renderer, device=pl_module.device)
 
     @staticmethod
     def _log_table(trainer: L.Trainer, record: dict) -> None:

@@ -27,6 +27,8 @@ from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
+from .schedules import BudgetSchedule
+
 
 class RNNPoseModule(L.LightningModule):
     """Trains the RNNPose network (a `RefinementLoop` with a learned field estimator).
@@ -118,8 +120,10 @@ class RNNPoseModule(L.LightningModule):
             return optimizer
         kwargs = {}
         factory = self.scheduler_factory
-        if (isinstance(factory, functools.partial) and factory.func is torch.optim.lr_scheduler.CosineAnnealingLR
-                and "T_max" not in factory.keywords):
+        target = factory.func if isinstance(factory, functools.partial) else factory
+        if target is torch.optim.lr_scheduler.CosineAnnealingLR and "T_max" not in getattr(factory, "keywords", {}):
             kwargs["T_max"] = max(1, int(self.trainer.estimated_stepping_batches))
+        if target is BudgetSchedule:  # laid out over the trainer's step and time budgets
+            kwargs["trainer"] = self.trainer
         scheduler = factory(optimizer, **kwargs)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

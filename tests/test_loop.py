@@ -241,3 +241,11 @@ def test_correspondence_loss_gradcheck_and_masking():
     assert float(loss[1]) == 0.0
     expected = (flow - gt).abs().sum(1)[0][valid[0]].sum() / (2 * 5 * 5)  # RAFT: mean over pixels and channels
     assert torch.allclose(loss[0], expected)
+
+
+def test_evaluation_mode_may_run_more_cycles_than_training(batch, objects, renderer):
+    loop = RefinementLoop(field=OracleField(), crop_size=64, num_cycles=1, num_iterations=2, eval_cycles=3)
+    train_out, _ = run(loop.train(), batch, objects, renderer, T_gt=batch["T_gt"])
+    eval_out, _ = run(loop.eval(), batch, objects, renderer, T_gt=batch["T_gt"])
+    assert len(train_out.cycles) == 1 and len(eval_out.cycles) == 3
+    assert all(len(c.iterations) == 2 for c in eval_out.cycles) and loop.cycles_and_iterations == (3, 2)

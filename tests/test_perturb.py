@@ -71,3 +71,13 @@ def test_float32_pose_and_unseeded():
     assert T.dtype == torch.float32 and T.shape == (4,)
     a, b = perturb_pose(T_gt, PAPER_ROBUST, _gen(0)), perturb_pose(T_gt, PAPER_ROBUST, _gen(1))
     assert not torch.equal(a.data, b.data)
+
+
+def test_scaled_noise_scales_every_sigma_and_the_limit():
+    from rnnpose.geometry.perturb import DEEPIM_TRAIN, PAPER_ROBUST
+
+    half = DEEPIM_TRAIN.scaled(0.5)
+    assert half.rot_sigma_deg == 7.5 and half.trans_sigma_m == (0.005, 0.005, 0.025) and half.max_angle_deg == 22.5
+    assert PAPER_ROBUST.scaled(2.0).max_angle_deg is None and DEEPIM_TRAIN.scaled(1.0) == DEEPIM_TRAIN
+    with pytest.raises(ValueError, match="positive"):
+        DEEPIM_TRAIN.scaled(0.0)

@@ -17,6 +17,7 @@ patch_padding: 0.5
 distance: [0.5, 1.5]
 rotation: uniform
 background_dir: null               # optional folder of images mixed into the backgrounds
+curriculum: null                   # small initial-pose errors first, e.g. {_target_: rnnpose.data_modules.synthetic.NoiseCurriculum, start: 0.3, samples: 2000}
 occlusion:
   _target_: rnnpose.data_modules.synthetic.Occlusion
   prob: 0.5

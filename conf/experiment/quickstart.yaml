@@ -1,12 +1,16 @@
 # @package _global_
 # python -m rnnpose.train +experiment=quickstart
 # The small network on synthetic renders of the built-in objects, sized for 2 CPU cores: training
-# stops after trainer.max_time (12 min) or trainer.max_steps, then the test set (140 samples under
-# the paper's robustness noise) is evaluated and its table printed; about 13 minutes in all.
+# stops after trainer.max_time (12 min) or trainer.max_steps; a held-out set of 64 samples is
+# evaluated every 1.5 minutes (curves.png); then the test set (140 samples) is evaluated under the
+# training noise the network learns (deepim_train) and under the paper's robustness noise, beside
+# the identity and classical refiners: about 14 minutes in all.
 defaults:
+  - /perturb@test_noises.paper_robust: paper_robust
   - override /model: rnnpose_small
   - override /data: synthetic_quickstart
   - override /trainer: cpu
+  - override /perturb@data.eval_noise: deepim_train
 
 task_name: quickstart
 
@@ -26,4 +30,5 @@ trainer:
 
 callbacks:
   evaluation:
-    every_n_train_steps: 100
+    every_n_train_steps: null
+    every_n_minutes: 1.5           # ~8 points on the learning curves

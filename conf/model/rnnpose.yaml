@@ -14,3 +14,5 @@ lm_steps: 2
 lm_damping: 100.0
 solver_stride: 1
 gradient_mode: per_iteration      # each LM starts from the previous estimate, detached (the paper's code)
+eval_cycles: null                  # K and N when refining (evaluation mode); null: as in training
+eval_iterations: null

@@ -148,6 +148,20 @@ class Refiner:
         return cls(None, name="identity", **settings)
 
     @classmethod
+    def baseline_like(cls, name: str, loop: RefinementLoop, **kwargs) -> "Refiner":
+        """The `identity` or `classical` refiner with the crops, cycles (the evaluation ones) and
+        solver of `loop`: the baselines a trained network is compared with. `kwargs`: `Refiner`'s."""
+        if name == "identity":
+            return cls.identity(**{k: v for k, v in kwargs.items() if k != "device"})
+        if name != "classical":
+            raise ValueError(f"unknown baseline {name!r}; choose identity or classical")
+        K, N = loop.eval_cycles or loop.num_cycles, loop.eval_iterations or loop.num_iterations
+        same = RefinementLoop(field=DISField(), num_cycles=K, num_iterations=N, crop_size=loop.crop_size,
+                              crop_padding=loop.crop_padding, lm_steps=loop.lm_steps, lm_damping=loop.lm_damping,
+                              solver_stride=loop.solver_stride)
+        return cls(same, name="classical", **kwargs)
+
+    @classmethod
     def _baseline(cls, field_estimator, name: str, device, settings: dict) -> "Refiner":
         patch = {k: settings.pop(k) for k in ("patch_size", "patch_padding", "renderer") if k in settings}
         loop = RefinementLoop(field=field_estimator, **{**PAPER_LOOP, **settings})

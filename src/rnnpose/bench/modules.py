@@ -93,7 +93,7 @@ def measure(config: str, batch_size: int, device: str, patch_size: int, repeats:
     t["total, K cycles x N iterations"] = time_call(
         lambda: loop(image, K, T_ref, objects, renderer, features=features), device, max(1, repeats // 2))
     return {"config": config, "overrides": overrides, "batch": batch_size, "device": device_name(device),
-            "crop": S, "cycles": loop.num_cycles, "iterations": loop.num_iterations, "seconds": t}
+            "crop": S, "cycles": loop.cycles_and_iterations[0], "iterations": loop.cycles_and_iterations[1], "seconds": t}
 
 
 def run(args) -> list[dict]:

@@ -35,6 +35,14 @@ class PoseNoise:
         if self.max_angle_deg is not None and self.max_angle_deg <= 0:
             raise ValueError(f"max_angle_deg must be positive or None, got {self.max_angle_deg}")
 
+    def scaled(self, factor: float) -> "PoseNoise":
+        """The same noise with every sigma and the angle limit multiplied by `factor` (> 0), e.g. for
+        a curriculum that starts with small initial-pose errors."""
+        if not factor > 0:
+            raise ValueError(f"a noise scale must be positive, got {factor}")
+        limit = None if self.max_angle_deg is None else self.max_angle_deg * factor
+        return PoseNoise(self.rot_sigma_deg * factor, tuple(s * factor for s in self.trans_sigma_m), limit)
+
 
 DEEPIM_TRAIN = PoseNoise(15.0, (0.01, 0.01, 0.05), 45.0)
 PAPER_ROBUST = PoseNoise(10.0, (0.03, 0.03, 0.15), None)

@@ -53,6 +53,8 @@ class RefinementLoop(nn.Module):
             the first steps of every restart on rejected overshoots).
         solver_stride: the LM uses every `solver_stride`-th pixel in each direction.
         gradient_mode: how gradients cross iterations (`GradientMode`).
+        eval_cycles, eval_iterations: K and N in evaluation mode (`.eval()`), where they differ from
+            training's (None: the same); e.g. train on 1 cycle, refine with 2.
     """
 
     def __init__(
@@ -67,10 +69,14 @@ class RefinementLoop(nn.Module):
         lm_damping: Damping | str | float | None = 100.0,
         solver_stride: int = 1,
         gradient_mode: GradientMode | str = GradientMode.PER_ITERATION,
+        eval_cycles: int | None = None,
+        eval_iterations: int | None = None,
     ) -> None:
         super().__init__()
-        if num_cycles < 1 or num_iterations < 1:
-            raise ValueError(f"num_cycles and num_iterations must be >= 1, got {num_cycles} and {num_iterations}")
+        for name, value in dict(num_cycles=num_cycles, num_iterations=num_iterations, eval_cycles=eval_cycles,
+                                eval_iterations=eval_iterations).items():
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
         if crop_size <= 0 or crop_size % STRIDE:
             raise ValueError(f"crop_size must be a positive multiple of {STRIDE}, got {crop_size}")
         if solver_stride < 1:
@@ -81,6 +87,14 @@ class RefinementLoop(nn.Module):
         self.lm_steps, self.lm_damping = lm_steps, Damping.parse(lm_damping)
         self.solver_stride = solver_stride
         self.gradient_mode = GradientMode(gradient_mode)
+        self.eval_cycles, self.eval_iterations = eval_cycles, eval_iterations
+
+    @property
+    def cycles_and_iterations(self) -> tuple[int, int]:
+        """(K, N) of the current mode: training's, or in evaluation mode `eval_cycles` / `eval_iterations`."""
+        if self.training:
+            return self.num_cycles, self.num_iterations
+        return self.eval_cycles or self.num_cycles, self.eval_iterations or self.num_iterations
 
     def forward(
         self,
@@ -115,9 +129,10 @@ class RefinementLoop(nn.Module):
             features = self.field.encode_objects(objects)
         patch_camera = Camera.from_K(K, (P, P))
         usable = torch.ones(B, dtype=torch.bool, device=device)
+        num_cycles, num_iterations = self.cycles_and_iterations
 
         cycles = []
-        for _ in range(self.num_cycles):
+        for _ in range(num_cycles):
             cycle, usable_k = self.reference_view(image, patch_camera, T_k, objects, renderer)
             usable = usable & usable_k
             # the oracle aims at the symmetric twin of the true pose nearest the current estimate
@@ -125,7 +140,7 @@ class RefinementLoop(nn.Module):
             fields = self.field.begin(cycle, objects, features, target)
             cycle.desc_image, cycle.desc_model = fields.desc_image, fields.desc_model
             T_delta = Pose.identity((B,), dtype=dtype, device=device)
-            for _ in range(self.num_iterations):
+            for _ in range(num_iterations):
                 field = fields(T_delta)
                 T_delta, iteration = self.solve(cycle, field, T_delta)
                 cycle.iterations.append(iteration)

@@ -1,0 +1,81 @@
+"""The training recipe's parts: the budget schedule, the noise curriculum, cycles at training vs.
+refinement, the held-out evaluation on a clock, and the final comparison under several noises."""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from hydra_helpers import TINY, composed
+from rnnpose.data_modules.synthetic import NoiseCurriculum, SyntheticPoseDataset
+from rnnpose.geometry.perturb import DEEPIM_TRAIN
+from rnnpose.lightning_modules.schedules import BudgetSchedule, warmup_cosine
+from rnnpose.objects import builtin_objects
+from rnnpose.render.pyrender_backend import PyrenderRenderer
+from rnnpose.train import train
+
+
+def test_warmup_cosine_shape():
+    assert warmup_cosine(0.0, 0.01) == pytest.approx(1e-3) and warmup_cosine(0.005, 0.01) == pytest.approx(0.5)
+    assert warmup_cosine(0.01, 0.01) == pytest.approx(1.0) and warmup_cosine(1.0, 0.01) == pytest.approx(0.0)
+    assert warmup_cosine(0.5, 0.0) == pytest.approx(0.5) and warmup_cosine(1.0, 0.0, final=0.1) == pytest.approx(0.1)
+
+
+def test_budget_schedule_ends_with_whichever_budget_binds():
+    from lightning.pytorch.callbacks import Timer
+
+    opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    steps_only = SimpleNamespace(estimated_stepping_batches=1000, callbacks=[])
+    schedule = BudgetSchedule(opt, steps_only, warmup=0.0)
+    for _ in range(500):
+        opt.step()
+        schedule.step()
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.5)  # half of the steps: half of the cosine
+    timer = Timer(duration=dict(seconds=100))
+    timer.time_elapsed = lambda stage="train": 75.0  # three quarters of the time spent at step 0
+    opt2 = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    clocked = BudgetSchedule(opt2, SimpleNamespace(estimated_stepping_batches=1000, callbacks=[timer]), warmup=0.0)
+    assert opt2.param_groups[0]["lr"] == pytest.approx(0.5 * (1 + math.cos(math.pi * 0.75)))
+    assert clocked.final == 0.0
+
+
+def test_noise_curriculum_grows_along_the_stream():
+    curriculum = NoiseCurriculum(start=0.25, samples=100)
+    assert [curriculum.scale(i) for i in (0, 50, 100, 1000)] == [0.25, 0.625, 1.0, 1.0]
+    objects = builtin_objects(num_points=128)
+    data = SyntheticPoseDataset(objects, PyrenderRenderer(), length=4, split="train", patch_size=64,
+                                noise=DEEPIM_TRAIN, curriculum=NoiseCurriculum(start=0.01, samples=10**6),
+                                occlusion=None)
+
+    def angle(sample):
+        R = sample["T_init"][:3, :3].double() @ sample["T_gt"][:3, :3].double().T
+        return math.degrees(math.acos(max(-1.0, min(1.0, (float(R.trace()) - 1) / 2))))
+
+    early = [angle(data[i]) for i in range(8)]
+    assert max(early) < 2.0  # 1% of 15-degree sigmas
+    with pytest.raises(ValueError, match="curriculum"):
+        NoiseCurriculum(start=0.0)
+
+
+def test_final_evaluation_under_two_noises_with_the_baselines(tmp_path):
+    with composed("train", ["+experiment=quickstart", *TINY, "logger=csv", "data.test_size=7",
+                            "final_baselines=[identity]"], tmp_path) as cfg:
+        assert cfg.data.eval_noise.rot_sigma_deg == 15.0  # the quickstart tests under the training noise
+        record = train(cfg)
+    robust = json.loads((tmp_path / "metrics_paper_robust.json").read_text())
+    assert robust["noise"] == "paper_robust" and robust["weights"] == record["weights"]
+    assert set(record["baselines"]) == {"identity"} and set(robust["baselines"]) == {"identity"}
+    assert record["baselines"]["identity"] != robust["baselines"]["identity"]  # other initial poses
+    assert json.loads((tmp_path / "metrics.json").read_text())["baselines"] == record["baselines"]
+
+
+def test_held_out_evaluation_on_a_clock(tmp_path):
+    with composed("train", ["+experiment=quickstart", *TINY, "logger=csv", "evaluate=false", "trainer.max_steps=3",
+                            "callbacks.evaluation.every_n_minutes=0.0001"], tmp_path) as cfg:
+        train(cfg)
+    steps = sorted(json.loads(p.read_text())["step"] for p in (tmp_path / "checkpoints").glob("eval_step*.json"))
+    assert steps == [1, 2, 3] and (tmp_path / "curves.png").is_file()
