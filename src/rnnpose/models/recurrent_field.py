@@ -219,8 +219,8 @@ class RecurrentCycle(CycleField):
         corr = self.pyramid.lookup(self.grid8 + flow8.permute(0, 2, 3, 1))
         with net.amp(flow8):
             update = net.update_block(self.hidden, self.context, corr, flow8)
-        dtype = flow8.dtype
-        self.hidden, self.flow8 = update.hidden, flow8 + update.delta_flow.to(dtype)
+        dtype = flow8.dtype  # the state carried across iterations stays in full precision
+        self.hidden, self.flow8 = update.hidden.to(dtype), flow8 + update.delta_flow.to(dtype)
         mask = None if update.mask is None else update.mask.to(dtype)
         flow = upsample_flow(self.flow8, mask, STRIDE)  # B x 2 x S x S
         field = Field.of(view, flow)
