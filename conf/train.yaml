@@ -13,6 +13,7 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
+  - schedule: cosine               # the LR schedule (module.scheduler): cosine, budget
   - perturb@data.train_noise: deepim_train
   - perturb@data.eval_noise: paper_robust
   - _self_
@@ -25,10 +26,6 @@ module:
     _target_: torch.optim.Adam
     _partial_: true
     lr: 1.0e-4
-  scheduler:                       # cosine annealing over all training steps (T_max filled in)
-    _target_: torch.optim.lr_scheduler.CosineAnnealingLR
-    _partial_: true
-    eta_min: 0.0
 
 renderer:                          # one per process; its EGL context is created on first use
   _target_: rnnpose.render.pyrender_backend.PyrenderRenderer

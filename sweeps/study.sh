@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# The learning study of rnnpose_small on a CPU: variants of the quickstart recipe, each for the
+# quickstart's budget (12 minutes of training, trainer.max_time) with the same seeds, one after
+# the other with nothing else on the machine. Each run directory (logs/study/<variant>_s<seed>)
+# holds metrics.json (test set, training noise), metrics_paper_robust.json, curves.png.
+#   bash sweeps/study.sh                 every variant, seed 0
+#   bash sweeps/study.sh today onecycle  the named variants
+#   SEEDS="0 1" bash sweeps/study.sh today winner
+#   python sweeps/study_table.py logs/study
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-logs/study}
+SEEDS=${SEEDS:-0}
+
+declare -A VARIANT=(
+  [today]=""                                                        # the quickstart before the study
+  [onecycle]="schedule=budget module.optimizer._target_=torch.optim.AdamW +module.optimizer.weight_decay=1e-4 module.optimizer.lr=1e-3"
+  [budget]="schedule=budget"                                        # warm-up + cosine over the 12 minutes, lr 5e-4
+  [curriculum]="+data.curriculum._target_=rnnpose.data_modules.synthetic.NoiseCurriculum +data.curriculum.start=0.3 +data.curriculum.samples=1500"
+  [train1cycle]="model.num_cycles=1 model.eval_cycles=2"            # 1 cycle x 3 iterations in training, 2 x 3 refining
+  [small]="data.patch_size=96 model.crop_size=64"
+  [batch8]="data.batch_size=8"
+  [one_object]="+data.objects.names=[duck]"                          # train and test on the duck alone
+)
+ORDER=(today onecycle budget curriculum train1cycle small batch8 one_object)
+VARIANT[winner]=${WINNER:-}
+names=("$@")
+[ ${#names[@]} -gt 0 ] || names=("${ORDER[@]}")
+for name in "${names[@]}"; do
+  [ -v "VARIANT[$name]" ] || { echo "unknown variant $name (${ORDER[*]} winner)"; exit 2; }
+  for seed in $SEEDS; do
+    dir="$OUT/${name}_s${seed}"
+    [ -f "$dir/metrics.json" ] && { echo "done already: $dir"; continue; }
+    echo "== $name seed $seed: ${VARIANT[$name]}"
+    # shellcheck disable=SC2086
+    python -m rnnpose.train +experiment=quickstart seed="$seed" data.seed="$seed" logger=csv \
+      hydra.run.dir="$dir" ${VARIANT[$name]} > "$dir.log" 2>&1 || { echo "failed: see $dir.log"; exit 1; }
+    tail -n 12 "$dir.log"
+  done
+done
