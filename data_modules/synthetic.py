@@ -243,7 +243,6 @@ class SyntheticPoseDataset(Dataset):
 
     def _occlude(self, image, mask, depth, obj_index, T_gt: Pose, camera: Camera, generator):
         """Paint one occluder in front of the object; drop it where it hides too much."""
-        P = self.patch_size
         others = [i for i in range(len(self.objects)) if i != obj_index]
         use_object = others and float(torch.rand(1, generator=generator)) < self.occlusion.object_prob
         if use_object:

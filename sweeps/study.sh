@@ -9,6 +9,7 @@
 #   python sweeps/study_table.py logs/study
 set -euo pipefail
 cd "$(dirname "$0")/.."
+export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-ACTIVE}  # every run alike (the entry points pick it from the load otherwise)
 OUT=${OUT:-logs/study}
 SEEDS=${SEEDS:-0}
 
@@ -22,7 +23,7 @@ declare -A VARIANT=(
   [batch8]="data.batch_size=8"
   [one_object]="+data.objects.names=[duck]"                          # train and test on the duck alone
 )
-ORDER=(today onecycle budget curriculum train1cycle small batch8 one_object)
+ORDER=(today onecycle curriculum train1cycle small batch8 one_object)
 VARIANT[winner]=${WINNER:-}
 names=("$@")
 [ ${#names[@]} -gt 0 ] || names=("${ORDER[@]}")

@@ -269,3 +269,16 @@ def test_hparams_search_composes(tmp_path):
     for key in params:
         with composed("train", [], tmp_path) as cfg:
             assert OmegaConf.select(cfg, key) is not None
+
+
+def test_openmp_wait_policy_follows_the_machine_load(monkeypatch):
+    from rnnpose import runtime
+
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    monkeypatch.setattr(runtime.os, "getloadavg", lambda: (0.1, 0.1, 0.1))
+    assert runtime.choose_openmp_wait_policy() == "ACTIVE"
+    monkeypatch.delenv("OMP_WAIT_POLICY")
+    monkeypatch.setattr(runtime.os, "getloadavg", lambda: (64.0, 64.0, 64.0))
+    assert runtime.choose_openmp_wait_policy() == "PASSIVE"
+    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # a setting of the user's is kept
+    assert runtime.choose_openmp_wait_policy() == "ACTIVE"

@@ -71,7 +71,7 @@ def test_evaluate_uses_the_trained_patch_size_unless_told(checkpoint, tmp_path):
 
 def test_refine_a_full_frame_with_every_refiner():
     objects = builtin_objects(num_points=256)
-    from rnnpose.data_modules.synthetic import LINEMOD_K, SyntheticPoseDataset
+    from rnnpose.data_modules.synthetic import LINEMOD_K
     from rnnpose.render.pyrender_backend import PyrenderRenderer
 
     renderer = PyrenderRenderer()

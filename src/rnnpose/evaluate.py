@@ -13,17 +13,15 @@ was trained with unless given on the command line.
 
 from __future__ import annotations
 
-import os
+from rnnpose.runtime import choose_openmp_wait_policy  # noqa: E402
 
-# See rnnpose.train: sleeping idle OpenMP threads keep shared cores from stalling.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 
 import logging  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import hydra  # noqa: E402
 import lightning as L  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
 from omegaconf import DictConfig, open_dict  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)

@@ -20,9 +20,9 @@ rejected) has no estimate, so its row is left out (the BOP toolkit then counts i
 
 from __future__ import annotations
 
-import os
+from rnnpose.runtime import choose_openmp_wait_policy  # noqa: E402
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see rnnpose.train
+choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 
 import csv  # noqa: E402
 import json  # noqa: E402

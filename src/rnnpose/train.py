@@ -11,11 +11,9 @@ Wiring only: the configs name every object (`_target_`), `train` builds and conn
 
 from __future__ import annotations
 
-import os
+from rnnpose.runtime import choose_openmp_wait_policy  # noqa: E402
 
-# Idle OpenMP threads sleep instead of spinning: on a machine whose cores are shared, spinning
-# threads wait on descheduled ones and a training step gets 10x slower (2 cores, measured).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 
 import logging  # noqa: E402
 import signal  # noqa: E402

@@ -12,7 +12,9 @@ import argparse
 import os
 import sys
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see rnnpose.train
+from rnnpose.runtime import choose_openmp_wait_policy  # noqa: E402
+
+choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
