@@ -12,6 +12,7 @@ cd "$(dirname "$0")/.."
 export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-ACTIVE}  # every run alike (the entry points pick it from the load otherwise)
 OUT=${OUT:-logs/study}
 SEEDS=${SEEDS:-0}
+mkdir -p "$OUT"
 
 declare -A VARIANT=(
   [today]=""                                                        # the quickstart before the study
