@@ -23,8 +23,9 @@ declare -A VARIANT=(
   [small]="data.patch_size=96 model.crop_size=64"
   [batch8]="data.batch_size=8"
   [one_object]="+data.objects.names=[duck]"                          # train and test on the duck alone
+  [lma20]="loss.w_ma=20"                                            # L_ma (metres) 20x: the pose loss as strong as L_corr
 )
-ORDER=(today onecycle curriculum train1cycle small batch8 one_object)
+ORDER=(today onecycle curriculum train1cycle small batch8 one_object lma20)
 VARIANT[winner]=${WINNER:-}
 names=("$@")
 [ ${#names[@]} -gt 0 ] || names=("${ORDER[@]}")

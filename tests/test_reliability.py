@@ -223,7 +223,7 @@ def test_zero_max_steps_fails_naming_the_key(tmp_path):
 
 @pytest.mark.parametrize("task", ["train", "evaluate"])
 def test_zero_cycles_fail_clearly(task, tmp_path):
-    with pytest.raises(Exception, match=r"num_cycles and num_iterations must be >= 1, got 0"):
+    with pytest.raises(Exception, match=r"num_cycles must be >= 1, got 0"):
         if task == "train":
             _train(tmp_path, "model.num_cycles=0")
         else:
