@@ -14,18 +14,20 @@ OUT=${OUT:-logs/study}
 SEEDS=${SEEDS:-0}
 mkdir -p "$OUT"
 
+SEVEN="data.objects.names=null"  # the seven built-in objects (the quickstart before the study)
 declare -A VARIANT=(
-  [today]=""                                                        # the quickstart before the study
-  [onecycle]="schedule=budget module.optimizer._target_=torch.optim.AdamW +module.optimizer.weight_decay=1e-4 module.optimizer.lr=1e-3"
-  [budget]="schedule=budget"                                        # warm-up + cosine over the 12 minutes, lr 5e-4
-  [curriculum]="+data.curriculum._target_=rnnpose.data_modules.synthetic.NoiseCurriculum +data.curriculum.start=0.3 +data.curriculum.samples=1500"
-  [train1cycle]="model.num_cycles=1 model.eval_cycles=2"            # 1 cycle x 3 iterations in training, 2 x 3 refining
-  [small]="data.patch_size=96 model.crop_size=64"
-  [batch8]="data.batch_size=8"
-  [one_object]="+data.objects.names=[duck]"                          # train and test on the duck alone
-  [lma20]="loss.w_ma=20"                                            # L_ma (metres) 20x: the pose loss as strong as L_corr
+  [today]="$SEVEN"                                                  # the quickstart before the study
+  [onecycle]="$SEVEN schedule=budget module.optimizer._target_=torch.optim.AdamW +module.optimizer.weight_decay=1e-4 module.optimizer.lr=1e-3"
+  [budget]="$SEVEN schedule=budget"                                 # warm-up + cosine over the 12 minutes, lr 5e-4
+  [curriculum]="$SEVEN +data.curriculum._target_=rnnpose.data_modules.synthetic.NoiseCurriculum +data.curriculum.start=0.3 +data.curriculum.samples=1500"
+  [train1cycle]="$SEVEN model.num_cycles=1 model.eval_cycles=2"     # 1 cycle x 3 iterations in training, 2 x 3 refining
+  [small]="$SEVEN data.patch_size=96 model.crop_size=64"
+  [batch8]="$SEVEN data.batch_size=8"
+  [one_object]=""                                                   # train and test on the duck alone: the quickstart now
+  [lma20]="$SEVEN loss.w_ma=20"                                     # L_ma (metres) 20x: the pose loss as strong as L_corr
+  [nosim]="$SEVEN ablation=no_sim_score"                            # uniform LM weights: no descriptors to learn first
 )
-ORDER=(today onecycle curriculum train1cycle small batch8 one_object lma20)
+ORDER=(today onecycle curriculum train1cycle small batch8 one_object lma20 nosim)
 VARIANT[winner]=${WINNER:-}
 names=("$@")
 [ ${#names[@]} -gt 0 ] || names=("${ORDER[@]}")

@@ -1,6 +1,8 @@
 # @package _global_
 # python -m rnnpose.train +experiment=quickstart
-# The small network on synthetic renders of the built-in objects, sized for 2 CPU cores: training
+# The small network on synthetic renders of one built-in object, the duck (the learning study in
+# the README: of the variants tried, one object learns fastest per CPU-minute; all seven objects
+# with data.objects.names=null), sized for 2 CPU cores: training
 # stops after trainer.max_time (12 min) or trainer.max_steps; a held-out set of 64 samples is
 # evaluated every 1.5 minutes (curves.png); then the test set (140 samples) is evaluated under the
 # training noise the network learns (deepim_train) and under the paper's robustness noise, beside
@@ -13,6 +15,10 @@ defaults:
   - override /perturb@data.eval_noise: deepim_train
 
 task_name: quickstart
+
+data:
+  objects:
+    names: [duck]                  # null: the seven built-in objects
 
 model:
   crop_size: 96
