@@ -16,10 +16,6 @@ defaults:
 
 task_name: quickstart
 
-data:
-  objects:
-    names: [duck]                  # null: the seven built-in objects
-
 model:
   crop_size: 96
 
