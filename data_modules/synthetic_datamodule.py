@@ -176,6 +176,12 @@ class SyntheticDataModule(L.LightningDataModule):
             max_tries=max_tries,
         )
         self.datasets: dict[Split, SyntheticPoseDataset] = {}
+        self.resume_step = 0
+
+    def resume_at(self, step: int) -> None:
+        """The run resumes at global step `step`. The training stream starts there even where the
+        DataLoader's workers draw their first indices before the trainer has restored its step."""
+        self.resume_step = int(step)
 
     def dataset(self, split: Split | str) -> SyntheticPoseDataset:
         split = Split(split)
@@ -217,7 +223,7 @@ class SyntheticDataModule(L.LightningDataModule):
             raise ValueError(f"accumulate_grad_batches={trainer.accumulate_grad_batches}: the training stream follows "
                              "the global step, one batch a step; use a larger batch size instead")
         world, rank = (trainer.world_size, trainer.global_rank) if trainer is not None else (1, 0)
-        step = (lambda: trainer.global_step) if trainer is not None else (lambda: None)
+        step = (lambda: max(trainer.global_step, self.resume_step)) if trainer is not None else (lambda: None)
         return self._loader(Split.TRAIN, StreamSampler(self.dataset(Split.TRAIN), self.batch_size, world, rank, step))
 
     def val_dataloader(self) -> DataLoader:

@@ -137,11 +137,13 @@ def test_signal_saves_the_step_it_arrived_in_and_stops(signum, tmp_path):
 # --- resuming -----------------------------------------------------------------------------
 
 
-def test_crash_and_resume_repeat_the_uninterrupted_run(tmp_path, caplog):
+@pytest.mark.parametrize("workers", [0, 1])
+def test_crash_and_resume_repeat_the_uninterrupted_run(workers, tmp_path, caplog):
     """Six steps straight, against: a checkpoint at step 3 (mid-epoch: 2 steps an epoch), a crash
-    after step 4, the same command again. Losses, evaluations and best checkpoint agree."""
+    after step 4, the same command again. Losses, evaluations and best checkpoint agree, also where
+    a DataLoader worker draws the first indices before the trainer has restored its step."""
     settings = ["evaluate=false", "trainer.max_steps=6", "callbacks.model_checkpoint.every_n_train_steps=3",
-                "callbacks.evaluation.every_n_train_steps=2"]
+                "callbacks.evaluation.every_n_train_steps=2", f"data.num_workers={workers}"]
     straight, crashed = tmp_path / "straight", tmp_path / "crashed"
     _train(straight, *settings)
     with pytest.raises(RuntimeError, match="simulated crash"):

@@ -74,6 +74,8 @@ def train(cfg: DictConfig) -> dict | None:
     if checkpoint is not None:
         check_resumable(checkpoint, ckpt_path, config, module.state_dict())
         log.info("resuming from %s at step %d", ckpt_path, checkpoint["global_step"])
+        if hasattr(datamodule, "resume_at"):
+            datamodule.resume_at(checkpoint["global_step"])
         del checkpoint
     callbacks = instantiate_dict(cfg.get("callbacks"))
     loggers = instantiate_loggers(cfg.get("logger"), output_dir, resuming=ckpt_path is not None)
