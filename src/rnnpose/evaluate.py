@@ -13,7 +13,7 @@ was trained with unless given on the command line.
 
 from __future__ import annotations
 
-from rnnpose.runtime import choose_openmp_wait_policy  # noqa: E402
+from rnnpose.runtime import choose_openmp_wait_policy
 
 choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 

@@ -20,7 +20,7 @@ rejected) has no estimate, so its row is left out (the BOP toolkit then counts i
 
 from __future__ import annotations
 
-from rnnpose.runtime import choose_openmp_wait_policy  # noqa: E402
+from rnnpose.runtime import choose_openmp_wait_policy
 
 choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 

@@ -11,7 +11,7 @@ Wiring only: the configs name every object (`_target_`), `train` builds and conn
 
 from __future__ import annotations
 
-from rnnpose.runtime import choose_openmp_wait_policy  # noqa: E402
+from rnnpose.runtime import choose_openmp_wait_policy
 
 choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 

@@ -12,7 +12,7 @@ import argparse
 import os
 import sys
 
-from rnnpose.runtime import choose_openmp_wait_policy  # noqa: E402
+from rnnpose.runtime import choose_openmp_wait_policy
 
 choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
