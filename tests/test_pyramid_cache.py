@@ -76,3 +76,41 @@ def test_network_features_are_unchanged_by_the_cache(objects):
     for a, b, c in [(direct[0], cached.context, again.context), (direct[1], cached.descriptors, again.descriptors)]:
         assert torch.equal(a, b) and torch.equal(b, c)
     assert not any(k.startswith("pyramids") for k in model.state_dict())  # not saved with the weights
+
+
+def test_an_object_shown_twice_is_encoded_once_with_the_same_features_and_gradients(objects, monkeypatch):
+    torch.manual_seed(0)
+    with initialize_config_module("rnnpose.conf", version_base="1.3"):
+        model = instantiate(compose(config_name=None, overrides=["+model=rnnpose_small"]).model).train()
+    field = model.field
+    objs = batch_of(objects, ["drill", "bracket", "drill", "drill"])
+    sizes = []
+    forward = type(field.context_encoder).forward
+    monkeypatch.setattr(type(field.context_encoder), "forward",
+                        lambda net, points, *a, **k: sizes.append(len(points)) or forward(net, points, *a, **k))
+    shared = field.encode_objects(objs)
+    assert sizes == [2]  # drill and bracket, once each
+    monkeypatch.undo()
+    assert shared.select([1, 2]).context.shape[0] == 2
+    params = [p for p in field.parameters() if p.requires_grad]
+    weights = torch.randn_like(shared.context), torch.randn_like(shared.descriptors)
+
+    def grads(features):
+        loss = (features.context * weights[0]).sum() + (features.descriptors * weights[1]).sum()
+        return torch.autograd.grad(loss, params, allow_unused=True)
+
+    separate = [field.context_encoder(objs.points, diameter=objs.diameters),
+                field.descriptor_3d(objs.points, diameter=objs.diameters)]
+    assert torch.equal(shared.context, separate[0]) and torch.equal(shared.descriptors, separate[1])
+    for a, b in zip(grads(shared), grads(type(shared)(*separate)), strict=True):
+        if a is not None:
+            torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-5)  # summed in another order
+
+
+def test_selecting_samples_of_an_object_batch(objects):
+    objs = batch_of(objects, ["drill", "can", "mug"])
+    part = objs.select([2, 1])
+    assert [m.name for m in part.models] == ["mug", "can"] and part.keys == (objs.keys[2], objs.keys[1])
+    assert torch.equal(part.points, objs.points[[2, 1]]) and torch.equal(part.index, objs.index[[2, 1]])
+    assert part.symmetric.tolist() == objs.symmetric[[2, 1]].tolist()
+    assert part.symmetric_index.tolist() == [i for i, m in enumerate(part.models) if m.symmetric]

@@ -155,10 +155,16 @@ class RecurrentField(FieldEstimator):
     def encode_objects(self, objects: ObjectBatch) -> ObjectFeatures:
         """3D context and descriptors of the objects' model points (they depend on the object
         alone: at inference compute them once per object). KPConv neighbourhoods come from the
-        `PyramidCache`, built the first time an object is seen."""
+        `PyramidCache`, built the first time an object is seen. An object that several samples of
+        the batch show is encoded once (the networks treat each cloud on its own)."""
+        first: dict[bytes, int] = {}
+        inverse = torch.tensor([first.setdefault(key, len(first)) for key in objects.keys], device=objects.device)
+        unique = objects.select([objects.keys.index(key) for key in first]) if len(first) < len(objects) else objects
+
         def encode(net) -> Tensor:  # B x N x C
-            pyramid = self.pyramids.batch(net, objects)
-            return net(objects.points, diameter=objects.diameters, pyramid=pyramid)
+            pyramid = self.pyramids.batch(net, unique)
+            features = net(unique.points, diameter=unique.diameters, pyramid=pyramid)
+            return features if unique is objects else features[inverse]
 
         context = encode(self.context_encoder) if self.context_mode is ContextMode.THREE_D else None
         descriptors = None if self.similarity.disabled else encode(self.descriptor_3d)

@@ -99,6 +99,16 @@ class ObjectBatch:
         """Per sample `M_i x 3` host points for metrics (BOP: the vertices of models_eval)."""
         return [o.eval_points for o in self.models]
 
+    def select(self, index: list[int]) -> "ObjectBatch":
+        """The batch of the samples `index` (host positions, in that order)."""
+        rows = torch.tensor(index, dtype=torch.long)
+        on_device = {k: getattr(self, k)[rows.to(self.device)]
+                     for k in ("points", "diameters", "symmetric", "symmetries", "symmetry_valid")}
+        host_symmetric = torch.tensor([self.models[i].symmetric for i in index], dtype=torch.bool)
+        return replace(self, models=tuple(self.models[i] for i in index), keys=tuple(self.keys[i] for i in index),
+                       index=self.index[rows], symmetric_index=host_symmetric.nonzero()[:, 0],
+                       symmetry_count=self.symmetry_count[rows], **on_device)
+
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "ObjectBatch":
         """The batch with its point, diameter and symmetry tensors on `device` in `dtype` (floats only)."""
         floats = {k: getattr(self, k).to(device=device, dtype=dtype) for k in ("points", "diameters", "symmetries")}
