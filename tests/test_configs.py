@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
 from hydra_helpers import REPO, TINY, composed, group_options
-from rnnpose.geometry.perturb import PoseNoise
+from rnnpose.geometry.perturb import LMO_COARSE, NoiseMixture, PoseNoise
 from rnnpose.hydra_utils import instantiate_datamodule, instantiate_dict, plain
 from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO
 from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
@@ -171,7 +171,10 @@ def test_logger_and_callbacks_options_instantiate(logger, callbacks, tmp_path):
 @pytest.mark.parametrize("perturb", group_options("perturb"))
 def test_perturb_option_instantiates(perturb, tmp_path):
     with composed("train", [f"perturb@data.eval_noise={perturb}"], tmp_path) as cfg:
-        assert isinstance(instantiate(cfg.data.eval_noise), PoseNoise)
+        noise = instantiate(cfg.data.eval_noise)
+        assert isinstance(noise, NoiseMixture if perturb.endswith("mixed") else PoseNoise)
+        if perturb == "lmo_coarse":
+            assert noise == LMO_COARSE  # the config and the library's constant are one preset
 
 
 @pytest.mark.parametrize("refiner", group_options("refiner"))

@@ -81,3 +81,55 @@ def test_scaled_noise_scales_every_sigma_and_the_limit():
     assert PAPER_ROBUST.scaled(2.0).max_angle_deg is None and DEEPIM_TRAIN.scaled(1.0) == DEEPIM_TRAIN
     with pytest.raises(ValueError, match="positive"):
         DEEPIM_TRAIN.scaled(0.0)
+
+
+def test_heavy_tailed_noise_scales_each_sample_as_a_whole():
+    from rnnpose.geometry.perturb import LMO_COARSE
+
+    euler, dt = sample_pose_noise((N,), LMO_COARSE, _gen(4))
+    angle, depth = rotation_angle(euler_to_matrix(euler)), dt[:, 2].abs()
+    assert angle.max() <= math.radians(45) + 1e-12
+    gaussian = sample_pose_noise((N,), PoseNoise(LMO_COARSE.rot_sigma_deg, LMO_COARSE.trans_sigma_m), _gen(4))[1]
+    # the same median scale, a heavier tail: the 95th percentile over the median grows
+    ratio = lambda x: float(x.quantile(0.95) / x.quantile(0.5))  # noqa: E731
+    assert ratio(depth) > 1.3 * ratio(gaussian[:, 2].abs())
+    # one factor per sample: large rotation errors come with large translation errors
+    assert np.corrcoef(angle.numpy(), depth.numpy())[0, 1] > 0.2
+    plain = sample_pose_noise((N,), DEEPIM_TRAIN, _gen(4))
+    assert np.corrcoef(rotation_angle(euler_to_matrix(plain[0])).numpy(), plain[1][:, 2].abs().numpy())[0, 1] < 0.05
+
+
+def test_a_mixture_draws_each_sample_from_one_component():
+    from rnnpose.geometry.perturb import NoiseMixture
+
+    small, large = PoseNoise(0.0, (0.0, 0.0, 1e-6)), PoseNoise(0.0, (0.0, 0.0, 0.1))
+    mixture = NoiseMixture((small, large), (3.0, 1.0))
+    euler, dt = sample_pose_noise((N,), mixture, _gen(5))
+    assert torch.equal(euler, torch.zeros_like(euler))
+    share_large = float((dt[:, 2].abs() > 1e-4).double().mean())  # misread: 1e-23 (small), 8e-4 (large)
+    assert abs(share_large - 0.25) < 0.015  # the weights are normalised; 5 standard deviations
+    torch.testing.assert_close(sample_pose_noise((N,), mixture, _gen(5))[1], dt, rtol=0, atol=0)
+    assert mixture.scaled(2.0).components[1].trans_sigma_m[2] == 0.2
+    with pytest.raises(ValueError, match="one weight per component"):
+        NoiseMixture((small,), (1.0, 2.0))
+    with pytest.raises(ValueError, match="non-negative"):
+        NoiseMixture((small, large), (1.0, -1.0))
+    with pytest.raises(ValueError, match="scale_log_sigma"):
+        PoseNoise(1.0, (0.0, 0.0, 0.0), scale_log_sigma=-0.1)
+
+
+def test_the_lmo_preset_matches_the_coarse_errors_of_the_sample(lmo_sample):
+    """The fitted preset against the errors it was fitted to: every 10-90th percentile within 30 %."""
+    import importlib.util
+    from pathlib import Path
+
+    from rnnpose.geometry.perturb import LMO_COARSE
+
+    spec = importlib.util.spec_from_file_location("fit", Path(__file__).parents[1] / "scripts/fit_pose_noise.py")
+    fit = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fit)
+    real = fit.percentiles(fit.coarse_errors(lmo_sample, Path("init_poses/coarse_lmo-test.csv")))
+    model = fit.percentiles(fit.noise_errors(LMO_COARSE, count=20_000))
+    for kind in fit.KINDS:
+        ratio = model[kind] / real[kind]
+        assert ((ratio > 0.7) & (ratio < 1.3)).all(), (kind, real[kind], model[kind])

@@ -3,7 +3,7 @@
 from .camera import Camera
 from .crops import crop_affine, crop_camera, crop_image, zoom_in_window
 from .fields import field_to_flow, flow_to_field, ground_truth_flow, pixel_grid, pose_induced_field
-from .perturb import DEEPIM_TRAIN, PAPER_ROBUST, PoseNoise, perturb_pose, sample_pose_noise
+from .perturb import DEEPIM_TRAIN, LMO_COARSE, PAPER_ROBUST, NoiseMixture, PoseNoise, perturb_pose, sample_pose_noise
 from .pose import Pose
 from .se3 import (
     euler_to_matrix,
@@ -33,7 +33,9 @@ __all__ = [
     "pixel_grid",
     "pose_induced_field",
     "DEEPIM_TRAIN",
+    "LMO_COARSE",
     "PAPER_ROBUST",
+    "NoiseMixture",
     "PoseNoise",
     "perturb_pose",
     "sample_pose_noise",
