@@ -34,6 +34,7 @@ task_name: train
 tags: []
 seed: 0                            # global seed, and with step and rank the loss's sampling (data: data.seed)
 ckpt_path: null                    # resume from this checkpoint (or "last": <run dir>/checkpoints/last.ckpt)
+init_from: null                    # a checkpoint or weights file whose network weights start a new run (fine-tuning; optimiser, schedule and step afresh; ignored when resuming)
 auto_resume: true                  # a run directory with a checkpoint resumes from its newest (restart, SLURM requeue)
 evaluate: true                     # evaluate on the test split at the end: table + metrics.json
 eval_split: test

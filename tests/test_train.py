@@ -64,6 +64,31 @@ def test_checkpoint_loads_weights_only_resumes_and_evaluates(tmp_path):
     assert record["refiner"] == "learned" and record["num_samples"] == 2
 
 
+def test_init_from_starts_a_new_run_from_exported_weights(tmp_path):
+    from rnnpose.checkpoint import export_weights
+    from rnnpose.refiner import Refiner
+
+    _train(tmp_path / "first")
+    weights = export_weights(tmp_path / "first" / "checkpoints" / "last.ckpt", tmp_path / "weights" / "small.ckpt")
+    exported = torch.load(weights, weights_only=True)
+    assert "optimizer_states" not in exported and "callbacks" not in exported
+    assert weights.stat().st_size < (tmp_path / "first" / "checkpoints" / "last.ckpt").stat().st_size
+    assert Refiner.from_checkpoint(weights).loop.num_cycles == 2  # a shipped file is a checkpoint to the refiner
+
+    # lr 0: the new run's weights stay those it started from; its step and optimiser start afresh
+    _train(tmp_path / "second", f"init_from={weights}", "module.optimizer.lr=0.0")
+    second = load_checkpoint(tmp_path / "second" / "checkpoints" / "last.ckpt")
+    assert second["global_step"] == 2
+    for key, value in exported["state_dict"].items():
+        assert torch.equal(second["state_dict"][key], value), key
+
+    with pytest.raises(CheckpointError, match="hidden_dim=64, this run has 32"):
+        _train(tmp_path / "third", f"init_from={weights}", "model.field.update_block.hidden_dim=32",
+               "model.field.context_encoder.out_dim=96")
+    with pytest.raises(FileNotFoundError, match="missing.ckpt"):
+        _train(tmp_path / "fourth", f"init_from={tmp_path / 'missing.ckpt'}")
+
+
 def test_auto_resume_continues_in_the_same_run_directory(tmp_path):
     _train(tmp_path)
     _train(tmp_path, "trainer.max_steps=4")  # a requeued job: same directory, no ckpt_path

@@ -2,11 +2,11 @@
 # python -m rnnpose.train +experiment=quickstart
 # The small network on synthetic renders of one built-in object, the duck (the learning study in
 # the README: of the variants tried, one object learns fastest per CPU-minute; all seven objects
-# with data.objects.names=null), sized for 2 CPU cores: training
-# stops after trainer.max_time (12 min) or trainer.max_steps; a held-out set of 64 samples is
-# evaluated every 1.5 minutes (curves.png); then the test set (140 samples) is evaluated under the
-# training noise the network learns (deepim_train) and under the paper's robustness noise, beside
-# the identity and classical refiners: about 14 minutes in all.
+# with data.objects.names=null), sized for 2 CPU cores: 400 training steps, budgeted by steps so
+# that the result does not depend on the machine (a slower or busier one takes longer); a held-out
+# set of 64 samples is evaluated every 100 steps (curves.png); then the test set (140 samples) is
+# evaluated under the training noise the network learns (deepim_train) and under the paper's
+# robustness noise, beside the identity and classical refiners.
 defaults:
   - /perturb@test_noises.paper_robust: paper_robust
   - override /model: rnnpose_small
@@ -24,13 +24,13 @@ module:
     lr: 5.0e-4                     # a short run needs a larger step than the paper's 1e-4
 
 trainer:
-  max_epochs: 20                   # 400 samples / batch 4 = 100 steps per epoch, like max_steps
-  max_steps: 2000
-  max_time: "00:00:12:00"
+  max_epochs: 20                   # 400 samples / batch 4 = 100 steps per epoch
+  max_steps: 400
+  max_time: null
   log_every_n_steps: 10
   num_sanity_val_steps: 0
 
 callbacks:
   evaluation:
-    every_n_train_steps: null
-    every_n_minutes: 1.5           # ~8 points on the learning curves
+    every_n_train_steps: 80        # 5 points on the learning curves
+    every_n_minutes: null

@@ -97,6 +97,33 @@ def check_resumable(checkpoint: dict[str, Any], path: str | Path, config: dict[s
                               f"{len(unexpected)} unknown)")
 
 
+def init_weights_from(net: torch.nn.Module, path: str | Path, config: dict[str, Any]) -> int:
+    """Load the network weights of the checkpoint at `path` into `net` (weights only: the optimiser,
+    schedule and step start afresh), for fine-tuning or for continuing a training on a new machine.
+
+    The checkpoint's network configuration must be this run's (`check_resumable`). Returns the
+    step the checkpoint was written at. Raises FileNotFoundError or CheckpointError.
+    """
+    checkpoint = load_checkpoint(path)
+    check_resumable(checkpoint, path, config, {NET_PREFIX + k: v for k, v in net.state_dict().items()})
+    net.load_state_dict(network_state_dict(checkpoint))
+    return int(checkpoint.get("global_step", 0))
+
+
+def export_weights(path: str | Path, output: str | Path) -> Path:
+    """Write the network weights of the checkpoint at `path`, with its configuration and format but
+    without optimiser, schedule or callback states, to `output` (what `Refiner.from_checkpoint` and
+    `init_from` read). Returns `output`."""
+    checkpoint = load_checkpoint(path)
+    kept = {key: checkpoint[key] for key in ("rnnpose_format", "hyper_parameters", "global_step", "epoch",
+                                             "pytorch-lightning_version") if key in checkpoint}
+    kept["state_dict"] = {NET_PREFIX + k: v for k, v in network_state_dict(checkpoint).items()}
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(kept, output)
+    return output
+
+
 def _differences(saved: Any, current: Any, key: str) -> list[tuple[str, Any, Any]]:
     """(dotted key, saved value, current value) where two plain config trees differ."""
     if isinstance(saved, dict) and isinstance(current, dict):

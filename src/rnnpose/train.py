@@ -4,6 +4,7 @@
     python -m rnnpose.train +experiment=quickstart            a small model on 2 CPU cores, ~13 minutes
     python -m rnnpose.train -m ablation=full,no_rect,...      the ablation table as a multirun
     python -m rnnpose.train ckpt_path=PATH                    resume a run
+    python -m rnnpose.train init_from=PATH                    start from a network's weights (fine-tuning)
     python -m rnnpose.train ... hydra.run.dir=DIR             the same command again resumes DIR's run
 
 Wiring only: the configs name every object (`_target_`), `train` builds and connects them.
@@ -26,7 +27,7 @@ from hydra.utils import instantiate  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.checkpoint import check_resumable, load_checkpoint, network_state_dict  # noqa: E402
+from rnnpose.checkpoint import check_resumable, init_weights_from, load_checkpoint, network_state_dict  # noqa: E402
 from rnnpose.evaluation import evaluate, evaluate_split, metrics_record, table, write_metrics  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
     check_split,
@@ -53,7 +54,8 @@ def train(cfg: DictConfig) -> dict | None:
     """Fit the module of `cfg`, then (rank 0) evaluate on `cfg.eval_split` and write metrics.json.
 
     A run directory that holds a checkpoint (`auto_resume`), or `ckpt_path`, resumes: weights,
-    optimiser, scheduler, step, callback states and the loggers' runs. Returns the metrics.json
+    optimiser, scheduler, step, callback states and the loggers' runs. Otherwise `init_from` (a
+    checkpoint or an exported weights file) gives the network its first weights. Returns the metrics.json
     record, or None on other ranks or with `evaluate=false`. Raises `TrainingInterrupted` after
     saving the checkpoint when SIGTERM or SIGINT stopped the training.
     """
@@ -77,6 +79,10 @@ def train(cfg: DictConfig) -> dict | None:
         if hasattr(datamodule, "resume_at"):
             datamodule.resume_at(checkpoint["global_step"])
         del checkpoint
+    elif cfg.get("init_from"):
+        step = init_weights_from(module.net, cfg.init_from, config)
+        log.info("network weights from %s (written at step %d); optimiser, schedule and step start afresh",
+                 cfg.init_from, step)
     callbacks = instantiate_dict(cfg.get("callbacks"))
     loggers = instantiate_loggers(cfg.get("logger"), output_dir, resuming=ckpt_path is not None)
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
