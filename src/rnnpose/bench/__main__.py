@@ -2,6 +2,7 @@
 
     python -m rnnpose.bench modules --config rnnpose            the paper's per-module runtime table
     python -m rnnpose.bench train --config rnnpose_small --batch 8
+    python -m rnnpose.bench train --config rnnpose_small --batch 4 --patch-size 128 --object duck -- model.crop_size=96
     python -m rnnpose.bench data --workers 0 1 2
     python -m rnnpose.bench solver --batches 1 16 --points 1024 16384 57600
 """
@@ -41,6 +42,7 @@ def main(argv: list[str] | None = None) -> None:
     p = sub.add_parser("train", help="training step time and peak memory per sample")
     common(p)
     p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--object", default=None, help="every sample shows this built-in object (the main job: duck)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     p = sub.add_parser("data", help="synthetic samples per second")
     common(p, configs=False)

@@ -77,13 +77,15 @@ def build_loop(config: str, overrides: Sequence[str] = ()):
     return instantiate(cfg.model)
 
 
-def synthetic_batch(batch_size: int, patch_size: int, device: torch.device | str, num_points: int = 2048):
-    """(batch of fixed synthetic samples of the built-in objects on `device`, their registry, a renderer)."""
+def synthetic_batch(batch_size: int, patch_size: int, device: torch.device | str, num_points: int = 2048,
+                    object_name: str | None = None):
+    """(batch of fixed synthetic samples of the built-in objects, or of one of them, on `device`, their
+    registry, a renderer)."""
     from rnnpose.data_modules.synthetic import SyntheticPoseDataset
     from rnnpose.objects import builtin_objects
     from rnnpose.render.pyrender_backend import PyrenderRenderer
 
-    objects = builtin_objects(num_points=num_points)
+    objects = builtin_objects(num_points=num_points, names=None if object_name is None else [object_name])
     renderer = PyrenderRenderer()
     dataset = SyntheticPoseDataset(objects, renderer, length=batch_size, split="val", patch_size=patch_size)
     batch = torch.utils.data.default_collate([dataset[i] for i in range(batch_size)])

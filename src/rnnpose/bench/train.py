@@ -27,14 +27,15 @@ def _rss_mib() -> float:
     return 0.0
 
 
-def measure(config: str, batch_size: int, repeats: int, device: str, patch_size: int, overrides: list[str]) -> dict:
+def measure(config: str, batch_size: int, repeats: int, device: str, patch_size: int, overrides: list[str],
+            object_name: str | None = None) -> dict:
     """One configuration's training step figures."""
     from rnnpose.geometry import Pose
     from rnnpose.losses import RNNPoseLoss
 
     torch.manual_seed(0)
     loop = build_loop(config, overrides).to(device).train()
-    batch, registry, renderer = synthetic_batch(batch_size, patch_size, device)
+    batch, registry, renderer = synthetic_batch(batch_size, patch_size, device, object_name=object_name)
     objects = registry.batch(batch["obj_index"]).to(device)
     T_gt = Pose.from_4x4(batch["T_gt"])
     loss = RNNPoseLoss()
@@ -64,7 +65,7 @@ def measure(config: str, batch_size: int, repeats: int, device: str, patch_size:
     peak = (torch.cuda.max_memory_allocated() / 2**20 if cuda
             else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss_before)
     return {"config": config, "overrides": overrides, "device": device_name(device), "threads": torch.get_num_threads(),
-            "batch": batch_size, "patch": patch_size, "crop": loop.crop_size,
+            "batch": batch_size, "patch": patch_size, "crop": loop.crop_size, "object": object_name,
             "cycles_x_iterations": f"{loop.num_cycles}x{loop.num_iterations}",
             "params_M": round(sum(p.numel() for p in loop.parameters()) / 1e6, 2),
             "step_s": round(fwd + los + bwd, 3), "forward_s": round(fwd, 3), "loss_s": round(los, 3),
@@ -77,7 +78,8 @@ def run(args) -> list[dict]:
     for config in args.config:
         cmd = [sys.executable, "-m", "rnnpose.bench", "train", "--child", "--config", config, "--batch",
                str(args.batch), "--repeats", str(args.repeats), "--device", args.device, "--patch-size",
-               str(args.patch_size), "--threads", str(args.threads), *(["--"] + args.overrides if args.overrides else [])]
+               str(args.patch_size), "--threads", str(args.threads), *(["--object", args.object] if args.object else []),
+               *(["--"] + args.overrides if args.overrides else [])]
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         records.append(json.loads(next(line for line in out.splitlines() if line.startswith("{"))))
     for record in records:
@@ -91,5 +93,5 @@ def run(args) -> list[dict]:
 
 
 def child(args) -> None:
-    print(json.dumps(measure(args.config[0], args.batch, args.repeats, args.device, args.patch_size, args.overrides)),
-          flush=True)
+    print(json.dumps(measure(args.config[0], args.batch, args.repeats, args.device, args.patch_size, args.overrides,
+                             args.object)), flush=True)
