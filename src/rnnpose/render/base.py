@@ -76,7 +76,8 @@ class LightSample:
 
     directions: D x 3 unit vectors along which directional light travels (the camera light
     is (0, 0, 1)); direction_intensity: D; positions: P x 3 point-light positions (metres);
-    point_intensity: P (candela, already scaled so the object receives the sampled level).
+    point_intensity: P (candela, already scaled so the object receives the sampled level);
+    direction_colour, point_colour: D x 3 and P x 3 linear RGB of the lights, None for white.
     """
 
     ambient: float
@@ -84,6 +85,22 @@ class LightSample:
     direction_intensity: Tensor
     positions: Tensor
     point_intensity: Tensor
+    direction_colour: Tensor | None = None
+    point_colour: Tensor | None = None
+
+
+def colour_of_temperature(kelvin: Tensor) -> Tensor:
+    """Linear RGB of black-body light at `kelvin` (N, 1000-40000 K), N x 3 with mean 1 (so that
+    colour does not change the intensity). Tanner Helland's fit of the Planckian locus in sRGB."""
+    t = kelvin.to(torch.float64).clamp(1000, 40000) / 100
+    warm = t <= 66
+    red = torch.where(warm, 255.0, 329.698727446 * (t - 60).clamp_min(1e-6) ** -0.1332047592)
+    green = torch.where(warm, 99.4708025861 * t.log() - 161.1195681661,
+                        288.1221695283 * (t - 60).clamp_min(1e-6) ** -0.0755148492)
+    blue = torch.where(t >= 66, 255.0, torch.where(t <= 19, 0.0, 138.5177312231 * (t - 10).clamp_min(1).log()
+                                                    - 305.0447927307))
+    rgb = (torch.stack([red, green, blue], dim=-1).clamp(0, 255) / 255) ** 2.2
+    return rgb / rgb.mean(dim=-1, keepdim=True)
 
 
 @dataclass(frozen=True)
@@ -100,6 +117,9 @@ class Lighting:
     `seed` fixes the backend's generator; with `seed=None` the global torch RNG is used, which
     DataLoader seeds differently per worker (a fixed seed repeats the same sequence in every
     process it is pickled to).
+
+    `colour_temperature`: None for white lights, or a range in kelvin from which each light
+    draws its own colour (warm lamps beside cool daylight, as in mixed indoor lighting).
     """
 
     ambient: float | tuple[float, float] = 0.5
@@ -109,9 +129,16 @@ class Lighting:
     num_point: int = 0
     point_intensity: float | tuple[float, float] = (0.5, 2.0)
     point_distance: float | tuple[float, float] = (0.3, 1.0)
+    colour_temperature: tuple[float, float] | None = None
     seed: int | None = None
 
     def __post_init__(self) -> None:
+        if self.colour_temperature is not None:
+            lo, hi = (float(v) for v in self.colour_temperature)
+            if not 1000 <= lo <= hi <= 40000:
+                raise ValueError(f"Lighting.colour_temperature must be a range in 1000-40000 K, "
+                                 f"got {self.colour_temperature!r}")
+            object.__setattr__(self, "colour_temperature", (lo, hi))
         for name in ("ambient", "camera_light", "directional_intensity", "point_intensity",
                      "point_distance"):
             object.__setattr__(self, name, _as_range(getattr(self, name), name))
@@ -127,7 +154,7 @@ class Lighting:
 
     @property
     def is_random(self) -> bool:
-        return (self.num_directional > 0 or self.num_point > 0
+        return (self.num_directional > 0 or self.num_point > 0 or self.colour_temperature is not None
                 or any(lo != hi for lo, hi in (self.ambient, self.camera_light)))
 
     def sample(self, center: Tensor, generator: torch.Generator | None = None) -> LightSample:
@@ -159,10 +186,17 @@ class Lighting:
             intensity.append(uniform(self.directional_intensity, self.num_directional))
         dist = uniform(self.point_distance, self.num_point)
         positions = center + dist[:, None] * camera_side(self.num_point)  # P x 3
+        directions = torch.cat(directions) if directions else torch.zeros(0, 3, dtype=torch.float64)
+        point_intensity = uniform(self.point_intensity, self.num_point) * dist**2
+        colours = None
+        if self.colour_temperature is not None:
+            colours = colour_of_temperature(uniform(self.colour_temperature, len(directions) + self.num_point))
         return LightSample(
             ambient=ambient,
-            directions=torch.cat(directions) if directions else torch.zeros(0, 3, dtype=torch.float64),
+            directions=directions,
             direction_intensity=torch.cat(intensity) if intensity else torch.zeros(0, dtype=torch.float64),
             positions=positions,
-            point_intensity=uniform(self.point_intensity, self.num_point) * dist**2,
+            point_intensity=point_intensity,
+            direction_colour=None if colours is None else colours[: len(directions)],
+            point_colour=None if colours is None else colours[len(directions):],
         )

@@ -173,14 +173,16 @@ class _GLContext:
             self.scene.remove_node(node)
         self.lights = []
         self.scene.ambient_light = np.full(3, lights.ambient)
-        for d, i in zip(lights.directions.numpy(), lights.direction_intensity.tolist()):
-            light = pyrender.DirectionalLight(color=np.ones(3), intensity=i)
+        white = np.ones((len(lights.directions) + len(lights.positions), 3))
+        colours = white if lights.direction_colour is None else torch.cat(
+            [lights.direction_colour, lights.point_colour]).numpy()
+        for d, i, c in zip(lights.directions.numpy(), lights.direction_intensity.tolist(), colours):
+            light = pyrender.DirectionalLight(color=c, intensity=i)
             self.lights.append(self.scene.add(light, pose=_light_pose(d)))
-        for p, i in zip(lights.positions.numpy(), lights.point_intensity.tolist()):
+        for p, i, c in zip(lights.positions.numpy(), lights.point_intensity.tolist(), colours[len(lights.directions):]):
             pose = np.eye(4)
             pose[:3, 3] = p
-            self.lights.append(self.scene.add(pyrender.PointLight(color=np.ones(3), intensity=i),
-                                              pose=pose))
+            self.lights.append(self.scene.add(pyrender.PointLight(color=c, intensity=i), pose=pose))
 
     def delete(self) -> None:
         self.offscreen.delete()
