@@ -21,12 +21,15 @@ from torch.utils.data import Dataset
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import crop_affine, crop_camera, zoom_in_window
 from rnnpose.geometry.perturb import DEEPIM_TRAIN, PoseNoise, perturb_pose
+from rnnpose.objects.model import ObjectModel
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
 
+from .appearance import SurfaceJitter
 from .augment import PhotometricAugmentation
 from .backgrounds import BackgroundSampler
-from .gt_poses import RotationSampling, sample_gt_pose, uniform_rotation
+from .clutter import Clutter, Layer, clutter_poses, composite, render_clutter, simplified
+from .gt_poses import RotationSampling, TabletopViews, sample_gt_pose, uniform_rotation
 
 # LINEMOD's intrinsics (BOP `camera.json`), 640 x 480.
 LINEMOD_K = ((572.4114, 0.0, 325.2611), (0.0, 573.57043, 242.04899), (0.0, 0.0, 1.0))
@@ -95,13 +98,16 @@ class SyntheticPoseDataset(Dataset):
             (fraction of the projected bounding-box side, on each side).
         image_size: (w, h) of the virtual full frame; K: its intrinsics.
         distance: range of the object's depth in metres.
-        rotation: `uniform` on SO(3) or `upper_hemisphere` viewpoints.
+        rotation: `uniform` on SO(3), `upper_hemisphere` viewpoints, or `TabletopViews`.
         noise: initial-pose noise (`DEEPIM_TRAIN` or `PAPER_ROBUST`).
         curriculum: training split only: the noise scaled along the stream (`NoiseCurriculum`).
         backgrounds: background sampler.
         occlusion: occluder settings, or None for none.
+        clutter: other objects of the registry standing around the target (`Clutter`), or None.
+            With clutter all objects of a sample are lit by the same lights.
         augmentation: photometric augmentation, or None.
         colour_jitter: range of a per-channel gain on the object's colours, `1 +- colour_jitter`.
+        surface: brightness, gamma and saturation changes of each object's colours (`SurfaceJitter`), or None.
         max_tries: draws before a sample gives up with `SampleError`.
     """
 
@@ -117,7 +123,7 @@ class SyntheticPoseDataset(Dataset):
         image_size: tuple[int, int] = LINEMOD_SIZE,
         K: tuple[tuple[float, ...], ...] | torch.Tensor = LINEMOD_K,
         distance: tuple[float, float] = (0.5, 1.5),
-        rotation: RotationSampling | str = RotationSampling.UNIFORM,
+        rotation: RotationSampling | str | TabletopViews = RotationSampling.UNIFORM,
         noise: PoseNoise = DEEPIM_TRAIN,
         curriculum: NoiseCurriculum | None = None,
         backgrounds: BackgroundSampler | None = None,
@@ -125,6 +131,8 @@ class SyntheticPoseDataset(Dataset):
         augmentation: PhotometricAugmentation | None = None,
         colour_jitter: float = 0.2,
         max_tries: int = 20,
+        clutter: Clutter | None = None,
+        surface: SurfaceJitter | None = None,
     ) -> None:
         if len(objects) == 0:
             raise ValueError("SyntheticPoseDataset needs at least one object")
@@ -140,7 +148,7 @@ class SyntheticPoseDataset(Dataset):
         self.patch_padding = float(patch_padding)
         self.camera = Camera.from_K(torch.as_tensor(K, dtype=torch.float64), tuple(image_size))
         self.distance = tuple(distance)
-        self.rotation = RotationSampling(rotation)
+        self.rotation = rotation if isinstance(rotation, TabletopViews) else RotationSampling(rotation)
         self.noise = noise
         self.curriculum = curriculum if self.split is Split.TRAIN else None
         self.backgrounds = backgrounds or BackgroundSampler()
@@ -148,6 +156,8 @@ class SyntheticPoseDataset(Dataset):
         self.augmentation = augmentation
         self.colour_jitter = float(colour_jitter)
         self.max_tries = int(max_tries)
+        self.clutter, self.surface = clutter, surface
+        self._clutter_models: dict[int, ObjectModel] = {}  # object index -> its simplified model, made on first use
 
     def __len__(self) -> int:
         return self.length
@@ -189,16 +199,25 @@ class SyntheticPoseDataset(Dataset):
         P = self.patch_size
         patch_camera = crop_camera(self.camera, box, P)[0]
         K = patch_camera.K
-        render = self.renderer.render([obj], T_gt.matrix()[None], K[None], (P, P), generator=generator)
+        lights = self._scene_lights(generator)
+        render = self.renderer.render([obj], T_gt.matrix()[None], K[None], (P, P),
+                                      generator=generator if lights is None else lights())
         mask_full = render.mask[0]
         if not mask_full.any():
             return None
 
-        rgb = render.rgb[0] * self._colour_gain(generator)
+        rgb = self._colours(render.rgb[0], generator)
         depth = render.depth[0]
         image = self.backgrounds((P, P), generator)
-        image = torch.where(mask_full, rgb.clamp(0, 1), image)
-        mask = mask_full.clone()
+        if self.clutter is None:
+            image = torch.where(mask_full, rgb, image)
+            mask = mask_full.clone()
+        else:
+            others = [i for i in range(len(self.objects)) if i != obj_index]
+            poses = clutter_poses(self.clutter, obj, [self.objects[i] for i in others], T_gt, patch_camera, generator)
+            layers = render_clutter(self.renderer, [(self._clutter_model(others[i]), T) for i, T in poses], K,
+                                    (P, P), lights, lambda rgb: self._colours(rgb, generator))
+            image, mask = composite(image, Layer(rgb, depth), layers, self.clutter.max_coverage)
         if self.occlusion is not None and float(torch.rand(1, generator=generator)) < self.occlusion.prob:
             image, mask = self._occlude(image, mask, depth, obj_index, T_gt, patch_camera, generator)
         if mask.sum() < (self.occlusion.min_visible if self.occlusion else 0.0) * mask_full.sum():
@@ -226,10 +245,28 @@ class SyntheticPoseDataset(Dataset):
             torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=generator)))
             return self.augmentation(image)
 
+    def _colours(self, rgb: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """An object's rendered colours, varied (`colour_jitter`, `surface`), in [0, 1]."""
+        rgb = (rgb * self._colour_gain(generator)).clamp(0, 1)
+        return rgb if self.surface is None else self.surface(rgb, generator)
+
     def _colour_gain(self, generator: torch.Generator) -> torch.Tensor:
         if self.colour_jitter <= 0:
             return torch.ones(3, 1, 1)
         return 1 + self.colour_jitter * (2 * torch.rand(3, 1, 1, generator=generator) - 1)
+
+    def _clutter_model(self, index: int) -> ObjectModel:
+        if index not in self._clutter_models:
+            self._clutter_models[index] = simplified(self.objects[index], self.clutter.max_faces)
+        return self._clutter_models[index]
+
+    def _scene_lights(self, generator: torch.Generator):
+        """With clutter: a function giving every render of the sample a generator that draws the
+        same lights; without: None (the sample's generator lights the one render)."""
+        if self.clutter is None:
+            return None
+        seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        return lambda: torch.Generator().manual_seed(seed)
 
     def _inside_frame(self, box: torch.Tensor, P: int) -> torch.Tensor:
         """`P x P` bool: patch pixels whose centre falls inside the virtual full frame."""

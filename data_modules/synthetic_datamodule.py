@@ -17,8 +17,10 @@ from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Lighting
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
+from .appearance import SurfaceJitter
 from .augment import PhotometricAugmentation
 from .backgrounds import BackgroundSampler
+from .clutter import Clutter
 from .synthetic import LINEMOD_K, LINEMOD_SIZE, NoiseCurriculum, Occlusion, Split, SyntheticPoseDataset
 
 log = logging.getLogger(__name__)
@@ -116,12 +118,13 @@ class SyntheticDataModule(L.LightningDataModule):
         train_size, val_size, test_size: samples per epoch of each split.
         batch_size, num_workers: DataLoader settings (validation and test use the same).
         seed: base seed of the training stream and of the validation and test sets.
-        patch_size, patch_padding, image_size, K, distance, rotation, colour_jitter, max_tries:
-            see `SyntheticPoseDataset`.
+        patch_size, patch_padding, image_size, K, distance, rotation, colour_jitter, max_tries, clutter,
+            surface: see `SyntheticPoseDataset`.
         train_noise, eval_noise: initial-pose noise of the training and of the evaluation splits.
         curriculum: the training noise scaled up along the stream, small errors first (None: none).
         lighting: lighting of the observed renders (random by default).
         background_dir: optional folder of user images mixed into the backgrounds.
+        backgrounds: a `BackgroundSampler` (its own settings; `background_dir` is then unused).
         occlusion: occluder settings (None disables occluders).
         augmentation: photometric augmentation of training patches (None disables it).
     """
@@ -150,6 +153,9 @@ class SyntheticDataModule(L.LightningDataModule):
         augmentation: PhotometricAugmentation | None = None,
         colour_jitter: float = 0.2,
         max_tries: int = 20,
+        backgrounds: BackgroundSampler | None = None,
+        clutter: Clutter | None = None,
+        surface: SurfaceJitter | None = None,
     ) -> None:
         super().__init__()
         self.objects = objects if isinstance(objects, ObjectRegistry) else objects()
@@ -160,7 +166,7 @@ class SyntheticDataModule(L.LightningDataModule):
         lighting = lighting or Lighting(ambient=(0.3, 0.7), camera_light=(0.8, 2.0), num_directional=2,
                                         num_point=1)
         self.renderer = PyrenderRenderer(lighting=lighting)
-        self.backgrounds = BackgroundSampler(image_dir=background_dir)
+        self.backgrounds = backgrounds or BackgroundSampler(image_dir=background_dir)
         self.augmentation = augmentation
         self.common = dict(
             seed=seed,
@@ -174,6 +180,8 @@ class SyntheticDataModule(L.LightningDataModule):
             occlusion=occlusion,
             colour_jitter=colour_jitter,
             max_tries=max_tries,
+            clutter=clutter,
+            surface=surface,
         )
         self.datasets: dict[Split, SyntheticPoseDataset] = {}
         self.resume_step = 0
