@@ -118,16 +118,19 @@ def test_ablations_combine(overrides, tmp_path):
         assert cfg.loss.w_corr == 0.5 and cfg.model.field.context_mode == "3d"  # nothing else switched off
 
 
-SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"}
+SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes", "lmo_realistic"}
 
 
 @pytest.mark.parametrize("data", group_options("data"))
 def test_data_option_instantiates(data, tmp_path, mesh_dir, request):
     needs_sample = data not in {"synthetic", "synthetic_quickstart", "synthetic_meshes"}
     lmo_sample = request.getfixturevalue("lmo_sample") if needs_sample else None  # skips where absent
+    if data == "lmo_realistic":  # its photographs and mesh simplification: the `realistic` extra
+        for module in ("skimage", "sklearn", "fast_simplification"):
+            pytest.importorskip(module)
     if data in SYNTHETIC:
         overrides = [*QUICK, f"data={data}"]
-        if data == "synthetic_bop":
+        if data in ("synthetic_bop", "lmo_realistic"):
             overrides += [f"data.models_dir={lmo_sample / 'models'}",
                           f"data.eval_models_dir={lmo_sample / 'models_eval'}", "data.obj_ids=[1,5]"]
         if data == "synthetic_meshes":
