@@ -6,6 +6,7 @@ DataModules, callbacks and loggers, and makes Lightning's DDP launcher work unde
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import secrets
@@ -150,6 +151,39 @@ def resume_path(ckpt_path: str | None, output_dir: str | Path, auto_resume: bool
         return None
     candidates = [p for p in (last, *output_dir.glob("hpc_ckpt_*.ckpt")) if p.is_file()]
     return str(max(candidates, key=lambda p: p.stat().st_mtime)) if candidates else None
+
+
+def finished_record(cfg: DictConfig, output_dir: str | Path) -> dict | None:
+    """The metrics.json record of a run directory that has done what `cfg` asks, else None.
+
+    With `auto_resume` and no `ckpt_path`, a run is finished when its final evaluation is complete
+    (metrics.json holds the `final_baselines`, every `test_noises` record is written: metrics.json
+    is written last) and its training reached `trainer.max_steps` (any step where there is no step
+    limit). The same command again (a rerun multirun) then returns the record without training; a
+    larger `trainer.max_steps` resumes the run instead.
+    """
+    if not cfg.get("auto_resume", False) or cfg.get("ckpt_path") or not cfg.get("evaluate", True):
+        return None
+    output_dir = Path(output_dir)
+    record = _read_json(output_dir / "metrics.json")
+    if record is None or "baselines" not in record:  # no final evaluation, or not its last write
+        return None
+    if not set(cfg.get("final_baselines") or ()) <= set(record["baselines"]):
+        return None
+    if any(_read_json(output_dir / f"metrics_{name}.json") is None for name in cfg.get("test_noises") or {}):
+        return None
+    trained = record.get("last", record).get("weights", {}).get("step")
+    max_steps = cfg.trainer.get("max_steps", -1)
+    if max_steps is not None and max_steps > 0 and (trained is None or trained < max_steps):
+        return None
+    return record
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text()) if path.is_file() else None
+    except json.JSONDecodeError:
+        return None  # a run stopped while writing it: not finished
 
 
 def check_training_length(cfg: DictConfig, world_size: int) -> None:

@@ -33,6 +33,7 @@ from rnnpose.hydra_utils import (  # noqa: E402
     check_training_length,
     choice,
     ddp_relaunch_under_multirun,
+    finished_record,
     instantiate_datamodule,
     instantiate_dict,
     instantiate_loggers,
@@ -53,12 +54,16 @@ def train(cfg: DictConfig) -> dict | None:
     """Fit the module of `cfg`, then (rank 0) evaluate on `cfg.eval_split` and write metrics.json.
 
     A run directory that holds a checkpoint (`auto_resume`), or `ckpt_path`, resumes: weights,
-    optimiser, scheduler, step, callback states and the loggers' runs. Returns the metrics.json
+    optimiser, scheduler, step, callback states and the loggers' runs; one whose run is finished
+    (`finished_record`) returns its result without training again. Returns the metrics.json
     record, or None on other ranks or with `evaluate=false`. Raises `TrainingInterrupted` after
     saving the checkpoint when SIGTERM or SIGINT stopped the training.
     """
     L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
+    if (finished := finished_record(cfg, output_dir)) is not None:
+        log.info("%s holds a finished run (metrics.json): its result, without training again", output_dir)
+        return finished
     if cfg.evaluate:
         select_device(cfg.device)  # fail now, not after the training
     ckpt_path = resume_path(cfg.get("ckpt_path"), output_dir, cfg.get("auto_resume", False))
