@@ -44,7 +44,8 @@ def mesh_dir(tmp_path_factory):
 
 def test_group_folders_hold_the_documented_options():
     assert set(ABLATIONS) == set(group_options("ablation"))
-    experiments = {"quickstart", "lmo_synthetic"} | {f"ablation_{a}" for a in ABLATIONS if a != "full"}
+    experiments = {"quickstart", "lmo_synthetic", "ablation_study"}
+    experiments |= {f"ablation_{a}" for a in ABLATIONS if a != "full"}
     assert experiments == set(group_options("experiment"))
     assert {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"} <= set(group_options("data"))
     assert {"default", "cpu", "gpu", "ddp", "ddp_cpu"} <= set(group_options("trainer"))
@@ -97,13 +98,13 @@ def test_ablation_instantiates_for_both_model_sizes(ablation, model, tmp_path):
 
 @pytest.mark.parametrize("experiment", group_options("experiment"))
 def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_path):
-    selection = "quickstart" if experiment == "quickstart" else f"[quickstart,{experiment}]"
+    selection = experiment if experiment in ("quickstart", "ablation_study") else f"[quickstart,{experiment}]"
     with composed("train", [f"+experiment={selection}", *TINY], tmp_path) as cfg:
         net, _, module = _network_and_module(cfg)
         trainer = instantiate(cfg.trainer, callbacks=instantiate_dict(cfg.callbacks), logger=False)
     assert cfg.model.field.update_block.hidden_dim == 64  # the small network
     assert isinstance(trainer, L.Trainer) and trainer.max_steps == 2
-    if experiment.startswith("ablation_"):
+    if experiment.startswith("ablation_") and experiment != "ablation_study":
         with composed("train", ["+experiment=quickstart", *TINY, f"ablation={experiment.removeprefix('ablation_')}"],
                       tmp_path) as direct:
             assert direct.model == cfg.model and direct.loss == cfg.loss

@@ -1,0 +1,44 @@
+# @package _global_
+# python -m rnnpose.train +experiment=ablation_study hydra.sweep.dir=logs/ablation_study/steps400
+# The paper's ablation study (`tab:ablation`) at CPU scale on the main job's recipe (+experiment=
+# quickstart, the duck): every ablation x two seeds, one multirun of 14 jobs (hydra.mode is
+# MULTIRUN here: no -m needed). Each job is budgeted by steps, its held-out evaluation too, so that
+# a busy machine changes the wall time, not the result; data.seed is fixed, so every job sees the
+# same held-out and test sets (and the same baselines). The same command with the same
+# hydra.sweep.dir resumes unfinished jobs (auto_resume) and returns the stored result of finished
+# ones (a larger trainer.max_steps continues them).
+#   ... trainer.max_steps=650                  another budget
+#   ... seed=0,1,2 ablation=full,no_sim_score  other seeds or ablations (the command line wins)
+#   ... hydra/launcher=local                   through submitit's local executor, one job at a time
+#   python sweeps/occluded_test.py DIR         full and no_sim_score on an occluded test set
+#   python sweeps/ablation_table.py DIR        the tables beside the paper's, and DIR/ablations.png
+defaults:
+  - quickstart
+  - _self_
+
+task_name: ablation_study
+
+data:
+  seed: 0                          # the same held-out and test sets in every job
+
+trainer:
+  max_steps: 400                   # the study's budget: steps, not minutes
+  max_time: null
+  max_epochs: -1                   # steps alone end the training
+
+callbacks:
+  evaluation:
+    every_n_train_steps: 100       # and when training ends
+    every_n_minutes: null
+
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    params:
+      ablation: full,no_rect,2d_context,no_3d_context,no_sim_score,no_lma,no_corr_loss
+      seed: 0,1
+    # Jobs launched together: submitit's local executor starts every job of a batch at once, so one
+    # at a time where the launcher has no array parallelism (local, basic); SLURM: its own.
+    max_batch_size: ${oc.select:hydra.launcher.array_parallelism,1}
+  sweep:
+    subdir: ${hydra.runtime.choices.ablation}_seed${seed}   # a job's folder names it (job numbers shift with the sweep)
