@@ -1,11 +1,14 @@
 """The ablation study: its config, finished runs returned without training, the rerun of a multirun
-(finished jobs skipped, unfinished ones resumed) and submitit's local executor running jobs in turn."""
+(finished jobs skipped, unfinished ones resumed), submitit's local executor running jobs in turn,
+and the tables and figure of sweeps/ablation_table.py and sweeps/occluded_test.py on real jobs."""
 
 from __future__ import annotations
 
 import json
 import pickle
 import re
+import subprocess
+import sys
 
 import pytest
 from hydra import compose, initialize_config_module
@@ -122,6 +125,37 @@ def test_rerun_of_the_study_skips_finished_jobs_and_resumes_unfinished_ones(stud
     assert json.loads((study / "no_sim_score_seed1" / "metrics.json").read_text())["weights"]["step"] == 2
 
 
+def _script(name: str, *args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(REPO / "sweeps" / name), *map(str, args)], capture_output=True,
+                          text=True, timeout=900)
+
+
+@pytest.mark.slow
+def test_occluded_test_and_table_of_the_study(study):
+    result = _script("occluded_test.py", study)
+    assert result.returncode == 0, result.stderr[-3000:]
+    for job in JOBS:
+        occluded = json.loads((study / job / "occluded" / "metrics.json").read_text())
+        assert occluded["occlusion"]["prob"] == 1.0 and occluded["occlusion"]["max_coverage"] == 0.6
+        assert set(occluded["baselines"]) == {"identity", "classical"}
+    again = _script("occluded_test.py", study)
+    assert again.stderr.count("occluded/metrics.json is complete already") == 4
+
+    table = _script("ablation_table.py", study)
+    assert table.returncode == 0, table.stderr[-3000:]
+    text = table.stdout
+    records = {job: json.loads((study / job / "metrics.json").read_text())["mean"] for job in JOBS}
+    for ablation, paper in (("full", "50.39 / 85.56 / 97.37"), ("no_sim_score", "-")):
+        values = [records[f"{ablation}_seed{s}"]["add_s_0.1d"] for s in (0, 1)]
+        mean, spread = sum(values) / 2, abs(values[0] - values[1]) / 2 ** 0.5
+        row = next(line for line in text.splitlines() if f"(`{ablation}`)" in line)
+        assert f"| 0,1 |" in row and f"{mean:.2f} ± {spread:.2f}" in row and row.endswith(f"{paper} |")
+    assert "### Occluded test set" in text and "5.02 / 31.15 / 60.65" in text
+    assert "### Test set under `paper_robust`" in text
+    assert sum(1 for line in text.splitlines() if re.match(r"\| (full|no_sim_score)_seed\d \|", line)) == 4
+    assert (study / "ablations.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 @pytest.mark.slow
 def test_submitit_local_runs_the_jobs_in_turn_and_collects_their_results(tmp_path):
     result = _study(tmp_path, "hydra/launcher=local", "ablation=full,no_rect", "seed=0")
@@ -138,3 +172,5 @@ def test_submitit_local_runs_the_jobs_in_turn_and_collects_their_results(tmp_pat
         metrics = json.loads((tmp_path / job / "metrics.json").read_text())
         assert status == "success" and returned.return_value == metrics["mean"]["add_s_0.1d"]
         assert "Trainer.fit` stopped: `max_steps=2` reached" in next(folder.glob("*_log.err")).read_text()
+    table = _script("ablation_table.py", tmp_path)
+    assert table.returncode == 0 and "(`no_rect`)" in table.stdout and "(`full`)" in table.stdout
