@@ -8,6 +8,7 @@ defaults:
   - data: synthetic
   - model: rnnpose        # loop, crops and solver of oracle / classical (learned: from the checkpoint)
   - refiner: learned
+  - scorer: none          # scorer=edges: a refined pose is returned only if it explains the image better
   - paths: default
   - hydra: default
   - perturb@data.train_noise: deepim_train

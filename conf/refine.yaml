@@ -8,6 +8,7 @@ defaults:
   - data: lmo_sample
   - model: rnnpose        # loop, crops and solver of oracle / classical (learned: from the checkpoint)
   - refiner: learned
+  - scorer: none          # scorer=edges: a refined pose is returned only if it explains the image better
   - paths: default
   - hydra: default
   - perturb@data.train_noise: deepim_train
@@ -20,7 +21,8 @@ renderer:
 task_name: refine
 seed: 0
 output: null                       # BOP mode: the results CSV to write; single mode: the pose JSON
-hypotheses: best                   # BOP mode: best (highest score per image and object) or all rows
+hypotheses: best                   # BOP mode: best (highest score per image and object), all rows, or
+                                   #   scored (all rows refined, the best-scoring pose kept; needs scorer=)
 patch_size: null                   # the observed patch around the initial pose; null: the checkpoint's
 patch_padding: null                #   (learned) or the paper's 320 px, 0.5 (oracle, classical)
 device: auto

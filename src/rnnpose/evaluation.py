@@ -26,6 +26,7 @@ from rnnpose.metrics import PoseErrorMetric, format_table, pose_errors
 from rnnpose.objects.batch import ObjectBatch
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.refiner import PatchRefinement, Refiner
+from rnnpose.scoring.counts import AcceptanceCount, acceptance_columns
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ METRIC_KEYS = (
 TABLE_KEYS = METRIC_KEYS + ("count",)
 INSTANCE_COLUMNS = ("scene_id", "im_id", "object", "add_s_init", "add_s", "add_s_init_d", "add_s_d",
                     "rot_err_deg_init", "rot_err_deg", "trans_err_cm_init", "trans_err_cm", "failed", "reason",
-                    "iterations", "iterations_failed")
+                    "iterations", "iterations_failed", "accepted", "score_init", "score")
 
 
 @dataclass
@@ -53,6 +54,7 @@ class Evaluation:
     metrics: dict[str, dict]
     instances: list[dict] = field(default_factory=list)
     figures: dict[str, np.ndarray] = field(default_factory=dict)
+    acceptance: dict | None = None
 
 
 def shard(loader: DataLoader, rank: int, world_size: int, max_samples: int | None = None) -> DataLoader:
@@ -89,6 +91,7 @@ def evaluate(
     refiner.use_objects(objects)
     metric = PoseErrorMetric.from_registry(objects, sync_on_compute=world_size > 1)
     result = Evaluation(metrics={})
+    accepted = AcceptanceCount.of(refiner.scorer)
     for batch in loader:
         obj_index = batch["obj_index"]
         T_gt = batch["T_gt"]
@@ -98,6 +101,7 @@ def evaluate(
         valid = ~out.failed.cpu() & has_init
         batch_objects = objects.batch(obj_index)
         metric.update(batch_objects, out.T_m2c, T_gt, K=batch["K"], valid=valid)
+        accepted.update(out, has_init)
         if out.failed.any():
             _log_failures(batch, batch_objects, out)
         if instances or figures:
@@ -107,6 +111,7 @@ def evaluate(
                 if len(result.figures) < figures and row["object"] not in result.figures:
                     result.figures[row["object"]] = _figure(batch, batch_objects, out, b)
     result.metrics = metric.compute()
+    result.acceptance = accepted.record(world_size)
     return result
 
 
@@ -161,7 +166,8 @@ def _instance_rows(batch, objects, out: PatchRefinement, valid: Tensor) -> list[
                      "rot_err_deg_init": float(before["rot_err"][b]), "rot_err_deg": float(after["rot_err"][b]),
                      "trans_err_cm_init": float(before["trans_err"][b]), "trans_err_cm": float(after["trans_err"][b]),
                      "failed": bool(out.failed[b]) or not bool(valid[b]), "reason": reasons[b] or "",
-                     "iterations": iterations, "iterations_failed": failed_steps[b]})
+                     "iterations": iterations, "iterations_failed": failed_steps[b],
+                     **acceptance_columns(out, b)})
     return rows
 
 
@@ -216,6 +222,11 @@ def evaluate_split(refiner: Refiner, datamodule, split: str, output_dir: str | P
     datamodule.setup("test")
     result = evaluate(refiner, loader_of(), datamodule.objects, instances=instances, figures=figures)
     record = {**metrics_record(result.metrics, refiner=refiner.name, data=data), **(extra or {})}
+    if result.acceptance is not None:
+        record["acceptance"] = result.acceptance
+        log.info("acceptance (%s scorer, margin %g): %d of %d refined poses accepted, %d rejected (initial pose kept)",
+                 result.acceptance["scorer"], result.acceptance["margin"], result.acceptance["accepted"],
+                 result.acceptance["instances"], result.acceptance["rejected"])
     output_dir = Path(output_dir)
     write_metrics(output_dir / "metrics.json", record)
     if result.instances:

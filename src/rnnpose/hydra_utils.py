@@ -96,7 +96,14 @@ PATCH_KEYS = ("patch_size", "patch_padding")
 
 def build_refiner(cfg: DictConfig, device: torch.device, **patch):
     """The `rnnpose.Refiner` named by `cfg.refiner.name`: `learned` from `cfg.ckpt_path`, the loop
-    of `oracle` / `classical` from `cfg.model`; `patch`: patch settings (learned: the checkpoint's)."""
+    of `oracle` / `classical` from `cfg.model`; `patch`: patch settings (learned: the checkpoint's).
+    With `cfg.scorer` (`scorer=<name>`) the refiner accepts only refinements that score better."""
+    refiner = _build_refiner(cfg, device, **patch)
+    refiner.scorer = instantiate(cfg.scorer) if cfg.get("scorer") else None
+    return refiner
+
+
+def _build_refiner(cfg: DictConfig, device: torch.device, **patch):
     from rnnpose.refiner import Refiner
 
     name = cfg.refiner.name

@@ -52,6 +52,7 @@ from rnnpose.objects import (  # noqa: E402
 )
 from rnnpose.objects.bop import MM_TO_M  # noqa: E402
 from rnnpose.refiner import Refiner, RefineResult  # noqa: E402
+from rnnpose.scoring.hypotheses import best_scored, scored_rows  # noqa: E402
 
 log = logging.getLogger(__name__)
 BOP_COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
@@ -62,11 +63,15 @@ def refine_bop(refiner: Refiner, root: Path, split: str, init_poses: Path, outpu
                hypotheses: str = "best", batch_size: int = 8) -> dict:
     """Refine the rows of `init_poses` on the images of `root/split`; write the BOP CSV `output`.
 
-    `hypotheses`: `best` (the highest-score valid row per image and object) or `all` (every
-    valid row). Returns counts: rows read, refined, failed, rejected.
+    `hypotheses`: `best` (the highest-score valid row per image and object), `all` (every valid
+    row) or `scored` (every valid row refined, the best-scoring pose per image and object kept;
+    needs a scorer). With a scorer the `score` column is the scorer's value of the written pose
+    in the frame. Returns counts: rows read, refined, failed, rejected.
     """
-    if hypotheses not in ("best", "all"):
-        raise ValueError(f"hypotheses must be 'best' or 'all', got {hypotheses!r}")
+    if hypotheses not in ("best", "all", "scored"):
+        raise ValueError(f"hypotheses must be 'best', 'all' or 'scored', got {hypotheses!r}")
+    if hypotheses == "scored" and refiner.scorer is None:
+        raise ValueError("hypotheses=scored keeps the best-scoring pose: it needs a scorer (scorer=edges)")
     results = read_bop_results(init_poses)
     rows = list(best_estimates(results.estimates).values()) if hypotheses == "best" else list(results.estimates)
     known = {bop_object_id(name) for name in refiner.objects.names}
@@ -81,7 +86,7 @@ def refine_bop(refiner: Refiner, root: Path, split: str, init_poses: Path, outpu
         raise ValueError(f"{init_poses}: no row to refine (read {results.rows_read}, rejected {len(results.rejected)})")
     split_dir = Path(root) / split
     cameras, gts = {}, {}
-    written, failed = [], 0
+    written, failed, accepted = [], 0, 0
     for scene_id, im_id in tqdm(sorted(by_image), desc=f"refining ({refiner.name})", unit="image"):
         scene = split_dir / f"{scene_id:06d}"
         if scene_id not in cameras:
@@ -102,19 +107,28 @@ def refine_bop(refiner: Refiner, root: Path, split: str, init_poses: Path, outpu
             refined += refiner.refine_batch([rgb] * len(chunk), [cameras[scene_id][im_id]] * len(chunk),
                                             [r.T_m2c for r in chunk], [bop_object_name(r.obj_id) for r in chunk],
                                             T_gts=T_gts)
+        scored = scored_rows(refiner.scorer, rgb, cameras[scene_id][im_id], todo, refined)
         seconds = time.perf_counter() - start
-        for row, result in zip(todo, refined):
+        for row, result in zip(scored, refined):
             if result.failed:
                 failed += 1
                 log.warning("scene %d, image %d, object %d: refinement failed; row left out", scene_id, im_id,
                             row.obj_id)
                 continue
             written.append((row, result.T_m2c, seconds))
+        accepted += sum(bool(result.accepted) for result in refined)
+    if hypotheses == "scored":
+        written = best_scored(written)
     write_bop_csv(output, written)
     counts = {"rows_read": results.rows_read, "rejected": len(results.rejected), "refined": len(written),
               "failed": failed}
     log.info("%s: %d rows read, %d rejected, %d refined, %d failed (left out); wrote %s", init_poses,
              counts["rows_read"], counts["rejected"], counts["refined"], failed, output)
+    if refiner.scorer is not None:
+        counts["accepted"] = accepted
+        log.info("acceptance (%s scorer, margin %g): %d of %d refined poses accepted, the others kept their "
+                 "initial pose", refiner.scorer.name, refiner.scorer.margin, accepted,
+                 sum(len(todo) for todo in by_image.values()))
     return counts
 
 
@@ -192,12 +206,14 @@ def refine_single(refiner: Refiner, image: Path, camera: Path, mesh: Path, init:
     output.parent.mkdir(parents=True, exist_ok=True)
     record = {"T_m2c": result.T_m2c.tolist(), "failed": result.failed, "refiner": refiner.name,
               "R": result.T_m2c[:3, :3].reshape(-1).tolist(), "t_mm": (result.T_m2c[:3, 3] / MM_TO_M).tolist(),
-              "T_init": result.T_init.tolist(), "trajectory": result.trajectory.tolist()}
+              "T_init": result.T_init.tolist(), "trajectory": result.trajectory.tolist(),
+              "accepted": result.accepted, "score": result.score}
     output.write_text(json.dumps(record, indent=2) + "\n")
     overlay = output.with_name(f"{output.stem}_overlay.png")
     Image.fromarray(result.overlay(rgb, T_gt)).save(overlay)
-    log.info("refined pose (%s)%s written to %s; overlay %s", refiner.name, " FAILED: initial pose kept" if
-             result.failed else "", output, overlay)
+    log.info("refined pose (%s)%s%s written to %s; overlay %s", refiner.name, " FAILED: initial pose kept" if
+             result.failed else "", " (rejected by the scorer: initial pose kept)" if result.accepted is False else "",
+             output, overlay)
     return result
 
 

@@ -36,6 +36,8 @@ from rnnpose.objects.io import Units, load_mesh
 from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
+from rnnpose.scoring.acceptance import accept_refinements
+from rnnpose.scoring.base import PoseScorer
 
 # The paper's loop (Sec. 4.1) for the refiners without a checkpoint (oracle, classical).
 PAPER_LOOP = dict(num_cycles=3, num_iterations=4, crop_size=240, crop_padding=0.15, lm_steps=2, lm_damping=100.0,
@@ -49,13 +51,18 @@ class PatchRefinement:
 
     T_m2c: `B x 4 x 4` refined poses (the initial pose where `failed`); failed: `B` bool, no
     usable estimate; trajectory: `B x (K N) x 4 x 4` the estimate after every iteration;
-    output: the loop's full `RefinerOutput` (None for the identity refiner).
+    output: the loop's full `RefinerOutput` (None for the identity refiner). With a scorer
+    (`rnnpose.scoring.acceptance`): `accepted B` bool, whether `T_m2c` is the refined pose (else
+    exactly `T_init`), `score_init B` and `score B` (of `T_m2c`); None without one.
     """
 
     T_m2c: Tensor
     failed: Tensor
     trajectory: Tensor
     output: RefinerOutput | None = None
+    accepted: Tensor | None = None
+    score_init: Tensor | None = None
+    score: Tensor | None = None
 
 
 @dataclass
@@ -64,7 +71,8 @@ class RefineResult:
 
     T_m2c: `4 x 4` float64 refined pose (metres; the initial pose where `failed`); failed: the
     refinement gave no usable estimate; trajectory: `(K N) x 4 x 4` the estimate after every
-    iteration; T_init, K, label: what was refined.
+    iteration; T_init, K, label: what was refined. With a scorer: `accepted`, whether `T_m2c` is
+    the refined pose (else exactly `T_init`), and `score`, the scorer's value of `T_m2c` (None without).
     """
 
     T_m2c: np.ndarray
@@ -74,6 +82,8 @@ class RefineResult:
     K: np.ndarray
     label: str
     object: ObjectModel = field(repr=False)
+    accepted: bool | None = None
+    score: float | None = None
 
     def overlay(self, rgb: np.ndarray | Tensor, T_gt: np.ndarray | Tensor | None = None) -> np.ndarray:
         """The frame with the object's 3D box at the initial (white), refined (red) and, if given,
@@ -96,16 +106,20 @@ class Refiner:
         patch_size, patch_padding: the observed patch cut around the initial pose.
         device: where the loop runs.
         name: what evaluations call this refiner (default from the field estimator).
+        scorer: a `rnnpose.scoring.PoseScorer`: a refined pose is returned only where it scores
+            above the initial pose by the scorer's margin (`rnnpose.scoring.acceptance`).
     """
 
     def __init__(self, loop: RefinementLoop | None = None, *, renderer: Renderer | None = None,
                  patch_size: int = PATCH_SIZE, patch_padding: float = PATCH_PADDING,
-                 device: str | torch.device = "cpu", name: str | None = None) -> None:
+                 device: str | torch.device = "cpu", name: str | None = None,
+                 scorer: PoseScorer | None = None) -> None:
         self.device = torch.device(device)
         self.loop = None if loop is None else loop.to(self.device).eval()
         self._renderer = renderer
         self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
         self.name = name or _default_name(loop)
+        self.scorer = scorer
         self._objects: list[ObjectModel] = []
         self._registry: ObjectRegistry | None = None
         self._features: dict[bytes, ObjectFeatures] = {}
@@ -114,7 +128,7 @@ class Refiner:
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", *,
                         patch_size: int | None = None, patch_padding: float | None = None,
-                        renderer: Renderer | None = None) -> "Refiner":
+                        renderer: Renderer | None = None, scorer: PoseScorer | None = None) -> "Refiner":
         """The network of a `rnnpose.train` checkpoint, with the patch settings it was trained with
         (`patch_size`, `patch_padding` override them)."""
         from hydra.utils import instantiate
@@ -127,7 +141,7 @@ class Refiner:
         loop = instantiate(config["model"])
         loop.load_state_dict(network_state_dict(checkpoint))
         saved = trained_patch(config)
-        return cls(loop, renderer=renderer, device=device, name="learned",
+        return cls(loop, renderer=renderer, device=device, name="learned", scorer=scorer,
                    patch_size=saved[0] if patch_size is None else patch_size,
                    patch_padding=saved[1] if patch_padding is None else patch_padding)
 
@@ -163,7 +177,7 @@ class Refiner:
 
     @classmethod
     def _baseline(cls, field_estimator, name: str, device, settings: dict) -> "Refiner":
-        patch = {k: settings.pop(k) for k in ("patch_size", "patch_padding", "renderer") if k in settings}
+        patch = {k: settings.pop(k) for k in ("patch_size", "patch_padding", "renderer", "scorer") if k in settings}
         loop = RefinementLoop(field=field_estimator, **{**PAPER_LOOP, **settings})
         return cls(loop, device=device, name=name, **patch)
 
@@ -248,16 +262,29 @@ class Refiner:
         T_gt = None if T_gts is None else torch.stack([_pose_matrix(T, "T_gt", check_rotation=False)
                                                        for T in T_gts]).float()
         out = self.refine_patches(torch.stack(patches), torch.stack(patch_K), T0.float(), obj_index, T_gt=T_gt)
+        if out.accepted is not None:  # a rejected refinement returns the initial pose exactly (float64)
+            out.T_m2c = torch.where(out.accepted.cpu()[:, None, None], out.T_m2c.double().cpu(), T0)
         return [RefineResult(T_m2c=out.T_m2c[b].double().cpu().numpy(), failed=bool(out.failed[b]),
                              trajectory=out.trajectory[b].double().cpu().numpy(), T_init=T0[b].numpy(),
-                             K=np.asarray(Ks[b], dtype=np.float64), label=labels[b], object=objects[int(obj_index[b])])
+                             K=np.asarray(Ks[b], dtype=np.float64), label=labels[b], object=objects[int(obj_index[b])],
+                             accepted=None if out.accepted is None else bool(out.accepted[b]),
+                             score=None if out.score is None else float(out.score[b]))
                 for b in range(len(labels))]
 
     @torch.no_grad()
     def refine_patches(self, image: Tensor, K: Tensor, T_init: Tensor, obj_index: Tensor,
                        T_gt: Tensor | None = None) -> PatchRefinement:
         """Refine a batch of observed patches (`B x 3 x P x P`, their `K B x 3 x 3`), the samples
-        the DataModules yield; `obj_index` into `objects`. A failed sample keeps its initial pose."""
+        the DataModules yield; `obj_index` into `objects`. A failed sample keeps its initial pose;
+        with a scorer, so does a rejected one (`PatchRefinement.accepted`)."""
+        refined = self._refine_patches(image, K, T_init, obj_index, T_gt)
+        if self.scorer is None:
+            return refined
+        return accept_refinements(self.scorer, refined, image, K, T_init.to(refined.T_m2c),
+                                  [self.objects[int(i)] for i in obj_index])
+
+    def _refine_patches(self, image: Tensor, K: Tensor, T_init: Tensor, obj_index: Tensor,
+                        T_gt: Tensor | None) -> PatchRefinement:
         device = self.device
         image, K, T_init = image.to(device), K.to(device), T_init.to(device)
         if self.loop is None:

@@ -1,0 +1,1 @@
+# No scorer: every refined pose is returned as the refiner gives it.
