@@ -4,6 +4,8 @@ returns the initial pose exactly; `scorer=<name>` composes."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -158,3 +160,37 @@ def test_scorer_option_composes(tmp_path):
             refiner = build_refiner(cfg, torch.device("cpu"))
             assert isinstance(refiner.scorer, EdgeScorer) and refiner.scorer.margin == 0.02
             assert isinstance(instantiate(cfg.scorer), EdgeScorer)
+
+
+def test_bop_mode_writes_the_scorers_value_and_keeps_the_best_scored_hypothesis(lmo_sample, tmp_path):
+    """Two hypotheses of the duck in frame 3: the coarse row and a copy moved 3 cm aside with a higher
+    input score. `best` keeps the moved copy (and writes its scorer value), `scored` the coarse row."""
+    from PIL import Image
+
+    from rnnpose.objects import load_bop_models, read_bop_results, read_scene_camera
+    from rnnpose.refine import refine_bop, write_bop_csv
+
+    coarse = next(r for r in read_bop_results(lmo_sample / "init_poses" / "coarse_lmo-test.csv").estimates
+                  if r.key == (2, 3, 9))
+    moved = coarse.T_m2c.copy()
+    moved[0, 3] += 0.03
+    rows = [(coarse, coarse.T_m2c, -1.0), (replace(coarse, score=0.99, T_m2c=moved), moved, -1.0)]
+    hypotheses = write_bop_csv(tmp_path / "hypotheses.csv", rows)
+    scorer = EdgeScorer()
+    refiner = rnnpose.Refiner.identity(scorer=scorer)
+    refiner.use_objects(load_bop_models(lmo_sample / "models", num_points=256, obj_ids=[9]))
+    frame = np.asarray(Image.open(lmo_sample / "test" / "000002" / "rgb" / "000003.png").convert("RGB"))
+    K = read_scene_camera(lmo_sample / "test" / "000002" / "scene_camera.json")[3]
+    duck = refiner.objects.get("obj_000009")
+    expected = {"coarse": scorer.score(frame, K, duck, coarse.T_m2c), "moved": scorer.score(frame, K, duck, moved)}
+    assert expected["coarse"] > expected["moved"] + scorer.margin
+    for mode, kept in (("best", "moved"), ("scored", "coarse")):
+        out = tmp_path / f"{mode}.csv"
+        counts = refine_bop(refiner, lmo_sample, "test", hypotheses, out, hypotheses=mode)
+        written = read_bop_results(out).estimates
+        assert len(written) == 1 and counts["accepted"] == 0  # identity: nothing to accept
+        assert np.allclose(written[0].T_m2c, coarse.T_m2c if kept == "coarse" else moved, atol=1e-6)
+        assert written[0].score == pytest.approx(expected[kept], abs=1e-5)
+    with pytest.raises(ValueError, match="needs a scorer"):
+        refine_bop(rnnpose.Refiner.identity().use_objects(refiner.objects), lmo_sample, "test", hypotheses,
+                   tmp_path / "x.csv", hypotheses="scored")
