@@ -64,6 +64,12 @@ def chamfer_score(edges: ImageEdges, contour: Contour, inside: np.ndarray, tau: 
     return best, best_d
 
 
+# Acceptance's margin, chosen on 200 synthetic renders of the LM-O models (scripts/scorer_study.py
+# synthetic): the smallest that lets at most 5 % of the candidates worse than the initial pose by more
+# than 0.05 d through (4.8 %; 74.6 % of those better by more than 0.05 d pass).
+MARGIN = 0.08
+
+
 class EdgeScorer(PoseScorer):
     """Oriented truncated chamfer between the rendered contour and the image's edges.
 
@@ -87,7 +93,7 @@ class EdgeScorer(PoseScorer):
     def __init__(self, renderer: Renderer | None = None, *, object_size: int = 160, padding: float = 0.25,
                  max_side: int = 480, tolerance: float = 0.05, canny_low: float = 20.0, canny_high: float = 50.0,
                  bins: int = 8, blur_sigma: float = 1.0, depth_step: float = 0.05, shift: float = 0.0,
-                 margin: float = 0.0) -> None:
+                 margin: float = MARGIN) -> None:
         if not (object_size >= 16 and max_side >= object_size and 0 < tolerance < 1 and bins >= 3
                 and 0 <= canny_low <= canny_high and padding >= 0 and depth_step > 0 and blur_sigma >= 0
                 and 0 <= shift < 0.5 and 0 <= margin < 1):
