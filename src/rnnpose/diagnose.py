@@ -72,8 +72,9 @@ def run(cfg: DictConfig) -> list[Trajectories]:
     if cfg.refiner.name == "learned" and cfg.get("ckpt_path"):
         use_trained_patch(cfg, cfg.data)
     refiner = build_refiner(cfg, device)
-    refiners = [refiner] + [beside_refiner(name, loop_config(cfg), refiner)
-                            for name in dict.fromkeys(cfg.beside) if name != refiner.name]
+    loop = loop_config(cfg)
+    refiners = [refiner] + [beside_refiner(name, loop, refiner) for name in dict.fromkeys(cfg.beside)
+                            if name != refiner.name]
     datamodule = instantiate_datamodule(cfg.data)
     check_split(datamodule, cfg.split)
     datamodule.setup("test")
