@@ -130,6 +130,9 @@ def test_symmetries_leave_adds_near_zero(builtin, name, index, tolerance):
     assert add_error(T, identity, surface)[0] > 0.1 * obj.diameter
 
 
+_KEPT_RENDERERS: list = []
+
+
 def test_contact_sheet_script_renders_textured_objects():
     pytest.importorskip("pyrender")
     path = Path(__file__).resolve().parents[1] / "scripts" / "show_builtin_objects.py"
@@ -142,10 +145,10 @@ def test_contact_sheet_script_renders_textured_objects():
         renderer = pyrender.OffscreenRenderer(64, 64)
     except Exception as err:  # no EGL / OSMesa on this machine
         pytest.skip(f"offscreen rendering unavailable: {err}")
-    try:
-        images = script.render_object("drill", 64, renderer)
-    finally:
-        renderer.delete()
+    # Never deleted: pyrender's delete() terminates the process's EGL display, which the project's
+    # own renderer context shares with it; a later test would find that context dead.
+    _KEPT_RENDERERS.append(renderer)
+    images = script.render_object("drill", 64, renderer)
     background = np.array([0.93, 0.93, 0.96]) * 255
     for img in images:
         fg = np.abs(img.astype(float) - background).max(-1) > 12

@@ -44,7 +44,7 @@ def mesh_dir(tmp_path_factory):
 
 def test_group_folders_hold_the_documented_options():
     assert set(ABLATIONS) == set(group_options("ablation"))
-    experiments = {"quickstart", "lmo_synthetic", "ablation_study"}
+    experiments = {"quickstart", "lmo_synthetic", "lmo_real", "ablation_study"}
     experiments |= {f"ablation_{a}" for a in ABLATIONS if a != "full"}
     assert experiments == set(group_options("experiment"))
     assert {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"} <= set(group_options("data"))

@@ -152,6 +152,7 @@ def _table(record) -> dict:
             for name, values in {**record["per_object"], "mean": record["mean"]}.items()}
 
 
+@pytest.mark.slow  # the whole LM-O sample twice; test_bop_csv_round_trip is the short check
 def test_refined_csv_scores_like_the_direct_evaluation(lmo_sample, tmp_path):
     """BOP mode with the oracle, then `evaluate results=` on its CSV: the table of `evaluate refiner=oracle`;
     `results=` on the coarse CSV: the table of `refiner=identity`."""

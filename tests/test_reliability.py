@@ -137,7 +137,7 @@ def test_signal_saves_the_step_it_arrived_in_and_stops(signum, tmp_path):
 # --- resuming -----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("workers", [0, 1])
+@pytest.mark.parametrize("workers", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_crash_and_resume_repeat_the_uninterrupted_run(workers, tmp_path, caplog):
     """Six steps straight, against: a checkpoint at step 3 (mid-epoch: 2 steps an epoch), a crash
     after step 4, the same command again. Losses, evaluations and best checkpoint agree, also where

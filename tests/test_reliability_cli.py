@@ -66,6 +66,7 @@ def test_cli_kill_9_then_the_same_command_resumes(tmp_path):
     assert load_checkpoint(run_dir / "checkpoints" / "last.ckpt")["global_step"] == 8
 
 
+@pytest.mark.slow  # SIGINT in a training is also tested in-process (test_reliability.py)
 def test_cli_ctrl_c_to_the_process_group_with_a_worker(tmp_path):
     run_dir = tmp_path / "run"
     args = ["+experiment=quickstart", *TINY, "data.num_workers=1", "trainer.max_steps=200",
@@ -82,6 +83,7 @@ def test_cli_ctrl_c_to_the_process_group_with_a_worker(tmp_path):
     assert "Error" not in log.read_text()
 
 
+@pytest.mark.slow  # a two-rank DDP run
 def test_cli_sigterm_to_rank_0_stops_both_ddp_ranks(tmp_path):
     run_dir = tmp_path / "run"
     args = ["+experiment=quickstart", *TINY, "trainer=ddp_cpu", "data.train_size=8", "trainer.max_steps=200",

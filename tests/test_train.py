@@ -176,6 +176,7 @@ def test_cli_ddp_cpu_two_processes(tmp_path):
     assert (run_dir / "metrics.json").is_file() and (run_dir / "checkpoints" / "eval_step000002.json").is_file()
 
 
+@pytest.mark.slow  # DDP and multirun each have their own faster test
 def test_cli_multirun_with_ddp_cpu(tmp_path):
     result = run_cli("rnnpose.train", ["-m", "ablation=full,no_rect", "+experiment=quickstart", *TINY,
                                        "trainer=ddp_cpu", "logger=csv", "data.train_size=8",
@@ -190,6 +191,7 @@ def test_cli_multirun_with_ddp_cpu(tmp_path):
     assert not list(tmp_path.glob("quickstart/runs/*"))  # the children ran in the jobs' directories
 
 
+@pytest.mark.slow  # two trainings through the Optuna sweeper
 def test_cli_optuna_search_two_trials(tmp_path):
     result = run_cli("rnnpose.train", ["+hparams_search=lr_loss", "+experiment=quickstart", *TINY, "logger=csv",
                                        "hydra.sweeper.n_trials=2", f"paths.log_dir={tmp_path}"], tmp_path)
