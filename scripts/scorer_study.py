@@ -2,7 +2,7 @@
 real LM-O frames, and the picture of what it sees.
 
     python scripts/scorer_study.py synthetic [--samples 200] [--seed 11]
-    python scripts/scorer_study.py lmo [--sample DIR] [--csv init_poses/coarse_lmo-test.csv]
+    python scripts/scorer_study.py lmo [--sample DIR] [--csv init_poses/coarse_lmo-test.csv] [--ckpt CKPT]
     python scripts/scorer_study.py view docs/scorer_view.png [--sample DIR]
     python scripts/scorer_study.py truth docs/lmo_truth_vs_coarse.png [--instances 49,12]
 
@@ -100,18 +100,26 @@ def lmo(args) -> None:
     from rnnpose.data_modules.bop import BopDataModule
     from rnnpose.refiner import Refiner
 
-    data = BopDataModule(root=str(args.sample), init_poses=args.csv)
-    data.setup("test")
     scorer = EdgeScorer()
     refiners = {"classical": Refiner.classical(), "oracle": Refiner.oracle()}
-    for refiner in refiners.values():
-        refiner.use_objects(data.objects)
+    if args.ckpt:
+        refiners["learned"] = Refiner.from_checkpoint(args.ckpt)
+    # Each refiner sees the patches it works on (a checkpoint's own patch settings), in the same order.
+    datas = {name: BopDataModule(root=str(args.sample), init_poses=args.csv, patch_size=refiner.patch_size,
+                                 patch_padding=refiner.patch_padding) for name, refiner in refiners.items()}
+    for name, refiner in refiners.items():
+        datas[name].setup("test")
+        refiner.use_objects(datas[name].objects)
+    data = datas["classical"]
     rows = {name: [] for name in refiners}
     seconds = {name: 0.0 for name in (*refiners, "scorer")}
     count = 0
-    for batch in data.test_dataloader():
-        keep = batch["has_init"].bool()
+    loaders = {name: iter(d.test_dataloader()) for name, d in datas.items()}
+    for _ in range(len(data.test_dataloader())):
+        batches = {name: next(loader) for name, loader in loaders.items()}
+        keep = batches["classical"]["has_init"].bool()
         for name, refiner in refiners.items():
+            batch = batches[name]
             start = time.perf_counter()
             out = refiner.refine_patches(batch["image"], batch["K"], batch["T_init"], batch["obj_index"],
                                          T_gt=batch["T_gt"] if name == "oracle" else None)
@@ -215,6 +223,7 @@ def main() -> None:
         p = sub.add_parser(name)
         p.add_argument("--sample", type=Path, default=default_sample())
         p.add_argument("--csv", default="init_poses/coarse_lmo-test.csv")
+    sub.choices["lmo"].add_argument("--ckpt", help="a learned refiner's checkpoint to rank beside them")
     sub.choices["synthetic"].add_argument("--samples", type=int, default=200)
     sub.choices["synthetic"].add_argument("--seed", type=int, default=11)
     sub.choices["view"].add_argument("output", type=Path)
