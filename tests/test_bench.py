@@ -22,8 +22,9 @@ def _records(output: str, bench: str) -> list[dict]:
     (["solver", "--batches", "1", "2", "--points", "256", "--repeats", "1"], "solver", {"ms_per_solve", "points"}),
     (["modules", "--batches", "2", "--repeats", "1", "--patch-size", "96", *TINY_MODEL], "modules",
      {"module", "ms_per_call", "paper_v100_ms_per_object"}),
-    (["train", "--batch", "2", "--repeats", "1", "--patch-size", "96", *TINY_MODEL], "train",
-     {"config", "batch", "per_sample_s", "peak_mem_MiB", "device", "threads"}),
+    pytest.param(["train", "--batch", "2", "--repeats", "1", "--patch-size", "96", *TINY_MODEL], "train",
+                 {"config", "batch", "per_sample_s", "peak_mem_MiB", "device", "threads"},
+                 marks=pytest.mark.slow),  # a training step of each part; the others show the CLI's output
     (["data", "--workers", "0", "--samples", "4", "--batch", "2", "--patch-size", "64"], "data", {"samples_per_s"}),
 ])
 def test_sub_benchmark_prints_a_table_and_json_lines(args, bench, keys, tmp_path):

@@ -137,6 +137,7 @@ def test_ablation_variants_run(overrides, batch, objects, renderer):
         assert torch.equal(it.weights, out.cycles[0].render_mask[:, ::2, ::2].float())
 
 
+@pytest.mark.slow  # the oracle's exactness is also tested at the training noise (test_evaluate.py)
 def test_oracle_recovers_the_true_pose_from_robustness_noise(objects, renderer):
     """The geometric core is exact: with the true field, ADD(-S) < 0.02d on >= 99% of samples."""
     dataset = SyntheticPoseDataset(objects, renderer, length=100, split="test", noise=PAPER_ROBUST, patch_size=256,
