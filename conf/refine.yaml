@@ -22,7 +22,7 @@ seed: 0
 output: null                       # BOP mode: the results CSV to write; single mode: the pose JSON
 hypotheses: best                   # BOP mode: best (highest score per image and object) or all rows
 patch_size: null                   # the observed patch around the initial pose; null: the checkpoint's
-patch_padding: null                #   (learned) or the paper's 320 px, 0.5 (oracle, classical)
+patch_padding: null                #   (learned) or the default (geometry/crops.py: oracle, classical)
 device: auto
 # single mode
 image: null                        # an RGB image

@@ -19,7 +19,7 @@ import torch
 from torch.utils.data import Dataset
 
 from rnnpose.geometry import Camera, Pose
-from rnnpose.geometry.crops import crop_affine, crop_camera, zoom_in_window
+from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, crop_affine, crop_camera, zoom_in_window
 from rnnpose.geometry.perturb import DEEPIM_TRAIN, PoseNoise, perturb_pose
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
@@ -112,8 +112,8 @@ class SyntheticPoseDataset(Dataset):
         length: int,
         split: Split | str = Split.TRAIN,
         seed: int = 0,
-        patch_size: int = 320,
-        patch_padding: float = 0.5,
+        patch_size: int = PATCH_SIZE,
+        patch_padding: float = PATCH_PADDING,
         image_size: tuple[int, int] = LINEMOD_SIZE,
         K: tuple[tuple[float, ...], ...] | torch.Tensor = LINEMOD_K,
         distance: tuple[float, float] = (0.5, 1.5),

@@ -12,5 +12,5 @@ init_poses: init_poses/coarse_lmo-test.csv
 num_points: 2048
 batch_size: 8
 num_workers: 0
-patch_size: 320
-patch_padding: 0.5
+patch_size: ${default:}            # observed patch around T_init (the paper's: geometry/crops.py)
+patch_padding: ${default:}

@@ -12,8 +12,8 @@ test_size: 256                     # fixed test set
 batch_size: 8
 num_workers: 4
 seed: 0
-patch_size: 320                    # observed patch around T_init (paper: 320)
-patch_padding: 0.5
+patch_size: ${default:}            # observed patch around T_init (the paper's: geometry/crops.py)
+patch_padding: ${default:}
 distance: [0.5, 1.5]
 rotation: uniform
 background_dir: null               # optional folder of images mixed into the backgrounds

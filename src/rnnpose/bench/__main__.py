@@ -26,6 +26,7 @@ def main(argv: list[str] | None = None) -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="bench", required=True)
     default_device = "cuda" if _cuda() else "cpu"
+    from rnnpose.geometry.crops import PATCH_SIZE
 
     def common(p, configs=True):
         p.add_argument("--device", default=default_device)
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> None:
         p.add_argument("--repeats", type=int, default=3)
         if configs:
             p.add_argument("--config", nargs="+", default=["rnnpose_small"], help="conf/model/<config>.yaml")
-            p.add_argument("--patch-size", type=int, default=320)
+            p.add_argument("--patch-size", type=int, default=PATCH_SIZE)
 
     p = sub.add_parser("modules", help="per-module runtime table (inference)")
     common(p)
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--samples", type=int, default=48)
     p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--patch-size", type=int, default=320)
+    p.add_argument("--patch-size", type=int, default=PATCH_SIZE)
     p.add_argument("--objects", default="builtin", help="builtin, or a BOP models folder")
     p = sub.add_parser("solver", help="LM solve time against batch size and points")
     common(p, configs=False)

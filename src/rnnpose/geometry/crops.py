@@ -22,6 +22,11 @@ from torch import Tensor
 from .camera import Camera
 from .pose import Pose
 
+# The observed patch cut around the initial pose (the paper's): its side in pixels and the
+# padding of its window. The one place these defaults are written; a trained network carries its
+# own in its checkpoint.
+PATCH_SIZE, PATCH_PADDING = 320, 0.5
+
 __all__ = ["zoom_in_window", "zoom_in_windows", "crop_camera", "crop_affine", "crop_image", "observed_patch"]
 
 
@@ -149,7 +154,7 @@ def crop_image(
 
 
 def observed_patch(
-    image: Tensor, camera: Camera, T_init: Pose, points: Tensor, size: int, padding: float = 0.5
+    image: Tensor, camera: Camera, T_init: Pose, points: Tensor, size: int, padding: float = PATCH_PADDING
 ) -> tuple[Tensor, Camera, Tensor]:
     """The observed patch a refinement starts from: the square window around the model points
     projected at the initial pose, padded, cut out of the full frame and resized.
