@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from rnnpose.losses import circle_loss, descriptor_distance, descriptor_loss
+from rnnpose.losses import DescriptorSampling, circle_loss, descriptor_distance, descriptor_loss
 
 
 def _reference_circle(dist, pos, neg, g=16.0, op=0.1, on=1.4, mp=0.1, mn=1.4):
@@ -94,7 +94,7 @@ def _toy_scene(batch=2, height=12, width=12, num_points=200, channels=16, seed=0
 def test_descriptor_loss_shapes_and_determinism():
     desc_3d, pts, fg_points, fg_mask, diameter = _toy_scene()
     desc_2d = F.normalize(torch.randn(2, 16, 12, 12), dim=1)
-    kw = dict(num_samples=32, num_bg_samples=8)
+    kw = dict(sampling=DescriptorSampling(num_samples=32, num_bg_samples=8))
     loss, stats = descriptor_loss(
         desc_2d, desc_3d, pts, fg_points, fg_mask, diameter, generator=torch.Generator().manual_seed(1), **kw
     )
@@ -140,7 +140,7 @@ def test_descriptor_loss_trains_learnable_2d_descriptors():
     history, recalls = [], []
     for _ in range(40):
         desc_2d = F.normalize(raw, dim=1)
-        kw = dict(num_samples=64, num_bg_samples=16, generator=gen)
+        kw = dict(sampling=DescriptorSampling(num_samples=64, num_bg_samples=16), generator=gen)
         loss, stats = descriptor_loss(desc_2d, desc_3d, pts, fg_points, fg_mask, diameter, **kw)
         opt.zero_grad()
         loss.mean().backward()
@@ -161,7 +161,7 @@ def test_matching_descriptors_score_lower_than_random_ones(paired):
     background = F.normalize(torch.ones(16), dim=0)[None, :, None, None]  # one descriptor off the object
     ideal = torch.where(fg_mask[:, None], ideal, background)
     noise = F.normalize(torch.randn(2, 16, 12, 12, generator=torch.Generator().manual_seed(5)), dim=1)
-    kw = dict(num_samples=48, num_bg_samples=16, paired=paired)
+    kw = dict(sampling=DescriptorSampling(num_samples=48, num_bg_samples=16, paired=paired))
     good, stats = descriptor_loss(ideal, desc_3d, pts, fg_points, fg_mask, diameter,
                                   generator=torch.Generator().manual_seed(2), **kw)
     bad, _ = descriptor_loss(noise, desc_3d, pts, fg_points, fg_mask, diameter,

@@ -1,6 +1,8 @@
 """The refinement loop and its field estimators: structure, gradients, the oracle's exactness,
 the ablations, the losses."""
 
+import inspect
+
 import pytest
 import torch
 from hydra import compose, initialize_config_module
@@ -130,11 +132,26 @@ def test_precomputed_object_features_give_the_same_result(batch, objects, render
 def test_ablation_variants_run(overrides, batch, objects, renderer):
     model = build(overrides=TINY + overrides)
     out, objs = run(model, batch, objects, renderer)
-    total, _ = loss_of(out, batch, objs)
+    no_descriptors = model.field.descriptor_2d is None
+    total, _ = loss_of(out, batch, objs, **({"w_desc": 0.0} if no_descriptors else {}))
     total.mean().backward()
     if model.field.similarity.disabled:
         it = out.cycles[0].iterations[0]
         assert torch.equal(it.weights, out.cycles[0].render_mask[:, ::2, ::2].float())
+    if no_descriptors:  # a descriptor loss without descriptors is an error, not a silent zero
+        with pytest.raises(ValueError, match="loss.w_desc=1 but the field estimator gives no descriptors"):
+            loss_of(out, batch, objs)
+
+
+def test_with_field_keeps_every_setting_of_the_loop():
+    settings = dict(num_cycles=2, num_iterations=5, crop_size=64, crop_padding=0.3, lm_steps=3, lm_damping=7.0,
+                    solver_stride=2, gradient_mode="through_cycle", eval_cycles=4, eval_iterations=1)
+    assert set(settings) == set(inspect.signature(RefinementLoop).parameters) - {"field"}  # all of them
+    loop = RefinementLoop(field=OracleField(), **settings).eval()
+    baseline = loop.with_field(DISField())
+    assert isinstance(baseline.field, DISField) and isinstance(loop.field, OracleField) and not baseline.training
+    assert all(getattr(baseline, name) == getattr(loop, name) for name in settings)
+    assert baseline.cycles_and_iterations == (4, 1)
 
 
 def test_oracle_recovers_the_true_pose_from_robustness_noise(objects, renderer):

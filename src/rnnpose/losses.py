@@ -12,6 +12,8 @@ descriptors, with log-scale 16, optima 0.1 / 1.4 and margins 0.1 / 1.4.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -32,17 +34,34 @@ def descriptor_distance(a: Tensor, b: Tensor) -> Tensor:
     return torch.sqrt((2.0 - 2.0 * cosine).clamp_min(1e-12))
 
 
-def circle_loss(
-    feat_dist: Tensor,
-    pos_mask: Tensor,
-    neg_mask: Tensor,
-    *,
-    log_scale: float = 16.0,
-    pos_optimal: float = 0.1,
-    neg_optimal: float = 1.4,
-    pos_margin: float = 0.1,
-    neg_margin: float = 1.4,
-) -> tuple[Tensor, Tensor]:
+@dataclass(frozen=True)
+class CircleLoss:
+    """The circle loss's settings (distance form): log scale, optima and margins of the positive and
+    negative pairs (D3Feat's and the RNNPose code's)."""
+
+    log_scale: float = 16.0
+    pos_optimal: float = 0.1
+    neg_optimal: float = 1.4
+    pos_margin: float = 0.1
+    neg_margin: float = 1.4
+
+
+@dataclass(frozen=True)
+class DescriptorSampling:
+    """What the descriptor loss scores: foreground anchors (up to `num_samples` pixels) with positives
+    within `pos_radius` and negatives beyond `safe_radius` (fractions of the object's diameter),
+    background anchors (up to `num_bg_samples`), and with `paired` each anchor against the anchors'
+    matched model points only (see `descriptor_loss`)."""
+
+    pos_radius: float = 0.05
+    safe_radius: float = 0.1
+    num_samples: int = 256
+    num_bg_samples: int = 64
+    paired: bool = True
+
+
+def circle_loss(feat_dist: Tensor, pos_mask: Tensor, neg_mask: Tensor,
+                settings: CircleLoss = CircleLoss()) -> tuple[Tensor, Tensor]:
     """Circle loss per anchor, distance form:
 
         L_i = 1/g * softplus( logsumexp_{j in P_i} g a_ij (d_ij - m_p) + logsumexp_{k in N_i} g b_ik (m_n - d_ik) )
@@ -54,21 +73,23 @@ def circle_loss(
     Args:
         feat_dist: B x M x P distances between M anchors and P candidates.
         pos_mask, neg_mask: B x M x P bool, positive / negative candidates of each anchor.
+        settings: g (log_scale), o_p, o_n, m_p, m_n.
     Returns:
         (loss B x M, valid B x M bool).
     """
     assert feat_dist.shape == pos_mask.shape == neg_mask.shape, "feat_dist and masks must have one shape"
+    g = settings.log_scale
     valid = pos_mask.any(dim=-1) & neg_mask.any(dim=-1)  # B x M
-    alpha_pos = (feat_dist - pos_optimal).clamp_min(0.0).detach()
-    alpha_neg = (neg_optimal - feat_dist).clamp_min(0.0).detach()
+    alpha_pos = (feat_dist - settings.pos_optimal).clamp_min(0.0).detach()
+    alpha_neg = (settings.neg_optimal - feat_dist).clamp_min(0.0).detach()
     neg_inf = torch.finfo(feat_dist.dtype).min
-    pos_logits = (log_scale * alpha_pos * (feat_dist - pos_margin)).masked_fill(~pos_mask, neg_inf)
-    neg_logits = (log_scale * alpha_neg * (neg_margin - feat_dist)).masked_fill(~neg_mask, neg_inf)
+    pos_logits = (g * alpha_pos * (feat_dist - settings.pos_margin)).masked_fill(~pos_mask, neg_inf)
+    neg_logits = (g * alpha_neg * (settings.neg_margin - feat_dist)).masked_fill(~neg_mask, neg_inf)
     # rows that are left out get zero logits so that no NaN or inf reaches the backward pass
     pos_logits = pos_logits.masked_fill(~valid[..., None], 0.0)
     neg_logits = neg_logits.masked_fill(~valid[..., None], 0.0)
     lse = torch.logsumexp(pos_logits, dim=-1) + torch.logsumexp(neg_logits, dim=-1)  # B x M
-    loss = F.softplus(lse) / log_scale
+    loss = F.softplus(lse) / g
     return loss * valid.to(loss.dtype), valid
 
 
@@ -85,6 +106,14 @@ def _gather(values: Tensor, idx: Tensor) -> Tensor:
     return torch.gather(values, 1, idx[..., None].expand(-1, -1, values.shape[-1]))
 
 
+@dataclass
+class _Anchors:
+    """Sampled pixels of one kind: descriptors `B x M x C`, `valid` `B x M` (a mask had that many)."""
+
+    desc: Tensor
+    valid: Tensor
+
+
 def descriptor_loss(
     desc_2d: Tensor,
     desc_3d: Tensor,
@@ -94,29 +123,21 @@ def descriptor_loss(
     diameter: Tensor,
     *,
     bg_mask: Tensor | None = None,
-    pos_radius: float = 0.05,
-    safe_radius: float = 0.1,
-    num_samples: int = 256,
-    num_bg_samples: int = 64,
-    paired: bool = True,
+    sampling: DescriptorSampling = DescriptorSampling(),
+    circle: CircleLoss = CircleLoss(),
     generator: torch.Generator | None = None,
-    log_scale: float = 16.0,
-    pos_optimal: float = 0.1,
-    neg_optimal: float = 1.4,
-    pos_margin: float = 0.1,
-    neg_margin: float = 1.4,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """Descriptor loss, paper Eq. 8, on sampled pixels of the observed image.
 
-    Foreground anchors (up to `num_samples` pixels): positives are the 3D descriptors of model
-    points within `pos_radius` of the pixel's ground-truth model point, negatives those beyond
-    `safe_radius`, plus the sampled background pixel descriptors. With `paired` (as the RNNPose
-    code, which draws 256 pixel-point pairs) the model points scored are the anchors' own matches,
-    each anchor's model point nearest its ground-truth point, instead of all N: the loss then costs
-    `M x M` instead of `M x N` (measured: 7x less loss time at 2048 points). Background anchors (up to
-    `num_bg_samples` pixels): positives are the other sampled background descriptors, negatives
-    the sampled foreground ones. The loss is the mean over all valid anchors of a sample, so images
-    without foreground or background contribute only the part they have (0 if neither).
+    Foreground anchors: positives are the 3D descriptors of model points within `pos_radius` of
+    the pixel's ground-truth model point, negatives those beyond `safe_radius`, plus the sampled
+    background pixel descriptors. With `paired` (as the RNNPose code, which draws 256 pixel-point
+    pairs) the model points scored are the anchors' own matches, each anchor's model point nearest
+    its ground-truth point, instead of all N: the loss then costs `M x M` instead of `M x N`
+    (measured: 7x less loss time at 2048 points). Background anchors: positives are the other
+    sampled background descriptors, negatives the sampled foreground ones. The loss is the mean
+    over all valid anchors of a sample, so images without foreground or background contribute
+    only the part they have (0 if neither).
 
     Radii are fractions of the object diameter (scale-free like the normalised KPConv input); the
     defaults correspond to the RNNPose code's 1 cm / 2 cm on LINEMOD objects of 0.1-0.3 m and
@@ -131,7 +152,7 @@ def descriptor_loss(
         fg_mask: B x H x W bool, visible object pixels with valid depth.
         diameter: B object diameters (metres).
         bg_mask: B x H x W bool background pixels; default ~fg_mask.
-        paired: score each anchor against the anchors' matched model points only (see above).
+        sampling, circle: the anchors and pairs scored, the circle loss's settings.
         generator: makes the pixel sampling deterministic (on the masks' device).
     Returns:
         (loss B, stats) with stats (all detached, B): "loss_fg", "loss_bg" (mean per anchor),
@@ -146,55 +167,62 @@ def descriptor_loss(
     assert fg_mask.shape == (batch, height, width), f"fg_mask must be {batch} x {height} x {width}"
     fg_mask = fg_mask.bool()
     bg_mask = ~fg_mask if bg_mask is None else bg_mask.bool() & ~fg_mask
-    circle = dict(log_scale=log_scale, pos_optimal=pos_optimal, neg_optimal=neg_optimal)
-    circle.update(pos_margin=pos_margin, neg_margin=neg_margin)
 
     pixel_desc = desc_2d.flatten(2).transpose(1, 2)  # B x HW x C
-    fg_idx, fg_valid = _sample_pixels(fg_mask.flatten(1), num_samples, generator)  # B x Mf
-    bg_idx, bg_valid = _sample_pixels(bg_mask.flatten(1), num_bg_samples, generator)  # B x Mb
-    fg_desc, bg_desc = _gather(pixel_desc, fg_idx), _gather(pixel_desc, bg_idx)  # B x Mf x C, B x Mb x C
-    fg_xyz = _gather(fg_points_model.flatten(1, 2), fg_idx)  # B x Mf x 3
-
-    # foreground anchors against [model points | background pixels]
+    fg_idx, fg_valid = _sample_pixels(fg_mask.flatten(1), sampling.num_samples, generator)  # B x Mf
+    bg_idx, bg_valid = _sample_pixels(bg_mask.flatten(1), sampling.num_bg_samples, generator)  # B x Mb
+    fg = _Anchors(_gather(pixel_desc, fg_idx), fg_valid)  # B x Mf x C
+    bg = _Anchors(_gather(pixel_desc, bg_idx), bg_valid)  # B x Mb x C
+    fg_xyz = _gather(fg_points_model.flatten(1, 2), fg_idx).to(points_model)  # B x Mf x 3
     d = torch.as_tensor(diameter).to(points_model)
-    fg_xyz = fg_xyz.to(points_model)
-    if paired:  # the model points scored: each anchor's nearest model point, its match
-        match = knn(fg_xyz, points_model, 1, fg_valid)[..., 0]  # B x Mf
-        points_model = _gather(points_model, match)  # B x Mf x 3
-        desc_3d = _gather(desc_3d, match)  # B x Mf x C
-        num_points = match.shape[1]
-    coord_dist = torch.cdist(fg_xyz, points_model) / d[:, None, None]  # B x Mf x N (paired: Mf)
-    fg_pos = (coord_dist < pos_radius) & fg_valid[..., None]
-    fg_neg = torch.cat(
-        [(coord_dist > safe_radius) & fg_valid[..., None], fg_valid[..., None] & bg_valid[:, None]], dim=-1
-    )  # B x Mf x (N + Mb)
-    fg_pos = torch.cat([fg_pos, torch.zeros_like(fg_neg[..., num_points:])], dim=-1)
-    fg_dist = descriptor_distance(fg_desc, torch.cat([desc_3d, bg_desc], dim=1))  # B x Mf x (N + Mb)
-    loss_fg, valid_fg = circle_loss(fg_dist, fg_pos, fg_neg, **circle)
-
-    # background anchors against [background pixels | foreground pixels]
-    not_self = ~torch.eye(bg_idx.shape[1], dtype=torch.bool, device=bg_idx.device)
-    bg_pos = bg_valid[..., None] & bg_valid[:, None] & not_self  # B x Mb x Mb
-    bg_neg = bg_valid[..., None] & fg_valid[:, None]  # B x Mb x Mf
-    bg_pos = torch.cat([bg_pos, torch.zeros_like(bg_neg)], dim=-1)  # B x Mb x (Mb + Mf)
-    bg_neg = torch.cat([torch.zeros_like(bg_pos[..., : bg_idx.shape[1]]), bg_neg], dim=-1)
-    bg_dist = descriptor_distance(bg_desc, torch.cat([bg_desc, fg_desc], dim=1))  # B x Mb x (Mb + Mf)
-    loss_bg, valid_bg = circle_loss(bg_dist, bg_pos, bg_neg, **circle)
+    loss_fg, valid_fg, recall = _foreground_term(fg, bg, fg_xyz, desc_3d, points_model, d, sampling, circle)
+    loss_bg, valid_bg = _background_term(bg, fg, circle)
 
     num_fg, num_bg = valid_fg.sum(-1), valid_bg.sum(-1)  # B
     total = (loss_fg.sum(-1) + loss_bg.sum(-1)) / (num_fg + num_bg).clamp_min(1).to(loss_fg.dtype)
-
     with torch.no_grad():
-        nearest = fg_dist[..., :num_points].argmin(dim=-1, keepdim=True)  # B x Mf x 1
-        hit = torch.gather(fg_pos[..., :num_points], -1, nearest)[..., 0] & valid_fg
         stats = {
             "loss_fg": loss_fg.sum(-1) / num_fg.clamp_min(1),
             "loss_bg": loss_bg.sum(-1) / num_bg.clamp_min(1),
             "num_fg": num_fg,
             "num_bg": num_bg,
-            "recall": hit.sum(-1) / num_fg.clamp_min(1),
+            "recall": recall.sum(-1) / num_fg.clamp_min(1),
         }
     return total, stats
+
+
+def _foreground_term(fg: _Anchors, bg: _Anchors, fg_xyz: Tensor, desc_3d: Tensor, points_model: Tensor,
+                     diameter: Tensor, sampling: DescriptorSampling,
+                     circle: CircleLoss) -> tuple[Tensor, Tensor, Tensor]:
+    """Foreground anchors against [model points | background pixels]: (loss B x Mf, valid B x Mf,
+    hit B x Mf: the nearest model descriptor is a positive)."""
+    if sampling.paired:  # the model points scored: each anchor's nearest model point, its match
+        match = knn(fg_xyz, points_model, 1, fg.valid)[..., 0]  # B x Mf
+        points_model, desc_3d = _gather(points_model, match), _gather(desc_3d, match)  # B x Mf x 3, B x Mf x C
+    num_points = points_model.shape[1]
+    coord_dist = torch.cdist(fg_xyz, points_model) / diameter[:, None, None]  # B x Mf x N (paired: Mf)
+    pos = (coord_dist < sampling.pos_radius) & fg.valid[..., None]
+    neg = torch.cat([(coord_dist > sampling.safe_radius) & fg.valid[..., None],
+                     fg.valid[..., None] & bg.valid[:, None]], dim=-1)  # B x Mf x (N + Mb)
+    pos = torch.cat([pos, torch.zeros_like(neg[..., num_points:])], dim=-1)
+    dist = descriptor_distance(fg.desc, torch.cat([desc_3d, bg.desc], dim=1))  # B x Mf x (N + Mb)
+    loss, valid = circle_loss(dist, pos, neg, circle)
+    with torch.no_grad():
+        nearest = dist[..., :num_points].argmin(dim=-1, keepdim=True)  # B x Mf x 1
+        hit = torch.gather(pos[..., :num_points], -1, nearest)[..., 0] & valid
+    return loss, valid, hit
+
+
+def _background_term(bg: _Anchors, fg: _Anchors, circle: CircleLoss) -> tuple[Tensor, Tensor]:
+    """Background anchors against [background pixels | foreground pixels]: (loss, valid) B x Mb."""
+    Mb = bg.valid.shape[1]
+    not_self = ~torch.eye(Mb, dtype=torch.bool, device=bg.valid.device)
+    pos = bg.valid[..., None] & bg.valid[:, None] & not_self  # B x Mb x Mb
+    neg = bg.valid[..., None] & fg.valid[:, None]  # B x Mb x Mf
+    pos = torch.cat([pos, torch.zeros_like(neg)], dim=-1)  # B x Mb x (Mb + Mf)
+    neg = torch.cat([torch.zeros_like(pos[..., :Mb]), neg], dim=-1)
+    dist = descriptor_distance(bg.desc, torch.cat([bg.desc, fg.desc], dim=1))  # B x Mb x (Mb + Mf)
+    return circle_loss(dist, pos, neg, circle)
 
 
 # --- model alignment and correspondence losses (Sec. 3.3) -------------------------------
@@ -246,21 +274,24 @@ class RNNPoseLoss:
 
     L_ma and L_corr are summed over all iterations of all cycles, every iteration weighted
     equally (as the paper's code); L_desc is averaged over the cycles' observed crops. A weight
-    of 0 skips its term (the `no_lma` and `no_corr_loss` ablations).
+    of 0 skips its term (the `no_lma`, `no_corr_loss` and `no_sim_score` ablations); L_desc with a
+    weight needs a field estimator that gives descriptors.
 
     Args:
         w_ma, w_corr, w_desc: term weights.
         symmetric_aware: closest-point L_ma for symmetric objects.
-        pos_radius, safe_radius, num_samples, num_bg_samples, paired: see `descriptor_loss`.
+        pos_radius, safe_radius, num_samples, num_bg_samples, paired: `DescriptorSampling`'s.
     """
 
     def __init__(self, w_ma: float = 1.0, w_corr: float = 0.5, w_desc: float = 1.0, *, symmetric_aware: bool = True,
-                 pos_radius: float = 0.05, safe_radius: float = 0.1, num_samples: int = 256,
-                 num_bg_samples: int = 64, paired: bool = True) -> None:
+                 pos_radius: float = DescriptorSampling.pos_radius, safe_radius: float = DescriptorSampling.safe_radius,
+                 num_samples: int = DescriptorSampling.num_samples,
+                 num_bg_samples: int = DescriptorSampling.num_bg_samples,
+                 paired: bool = DescriptorSampling.paired) -> None:
         self.w_ma, self.w_corr, self.w_desc = float(w_ma), float(w_corr), float(w_desc)
         self.symmetric_aware = symmetric_aware
-        self.desc_kwargs = dict(pos_radius=pos_radius, safe_radius=safe_radius, num_samples=num_samples,
-                                num_bg_samples=num_bg_samples, paired=paired)
+        self.sampling = DescriptorSampling(pos_radius=pos_radius, safe_radius=safe_radius, num_samples=num_samples,
+                                           num_bg_samples=num_bg_samples, paired=paired)
 
     def __call__(self, output, objects: ObjectBatch, T_gt: Pose, K: Tensor, depth_gt: Tensor | None = None,
                  mask_gt: Tensor | None = None, generator: torch.Generator | None = None
@@ -289,7 +320,11 @@ class RNNPoseLoss:
                     terms["loss_ma"] = terms["loss_ma"] + model_alignment_loss(it.T_m2c, T_gt, points, sym)
                 if self.w_corr:
                     terms["loss_corr"] = terms["loss_corr"] + correspondence_loss(it.flow, flow_gt, valid & cycle.render_mask)
-            if self.w_desc and cycle.desc_image is not None:
+            if self.w_desc:
+                if cycle.desc_image is None:
+                    raise ValueError(f"loss.w_desc={self.w_desc:g} but the field estimator gives no descriptors "
+                                     "(model.field.descriptor_2d / descriptor_3d are null): set loss.w_desc=0, as "
+                                     "ablation=no_sim_score does")
                 if depth_gt is None or mask_gt is None:
                     raise ValueError("the descriptor loss needs depth_gt and mask_gt of the observed patch")
                 loss, _ = self._descriptor_term(cycle, T_gt, objects, K, depth_gt, mask_gt, generator)
@@ -307,4 +342,4 @@ class RNNPoseLoss:
         X_obs, _ = camera.unproject_depth(depth)  # B x S x S x 3, camera frame
         fg_points_model = T_gt.inv().transform(X_obs.flatten(1, 2)).unflatten(1, (S, S))
         return descriptor_loss(cycle.desc_image, cycle.desc_model, objects.points, fg_points_model, fg,
-                               objects.diameters, generator=generator, **self.desc_kwargs)
+                               objects.diameters, sampling=self.sampling, generator=generator)

@@ -16,6 +16,7 @@ The loop never builds a renderer nor reads files: the objects and the renderer a
 from __future__ import annotations
 
 import enum
+import inspect
 
 import torch
 from torch import Tensor, nn
@@ -88,6 +89,12 @@ class RefinementLoop(nn.Module):
         self.solver_stride = solver_stride
         self.gradient_mode = GradientMode(gradient_mode)
         self.eval_cycles, self.eval_iterations = eval_cycles, eval_iterations
+
+    def with_field(self, field: FieldEstimator) -> "RefinementLoop":
+        """The same loop (crops, cycles, solver: every constructor argument) around another field
+        estimator, e.g. the classical baseline of a trained network: `loop.with_field(DISField())`."""
+        names = [name for name in inspect.signature(RefinementLoop).parameters if name != "field"]
+        return RefinementLoop(field=field, **{name: getattr(self, name) for name in names}).train(self.training)
 
     @property
     def cycles_and_iterations(self) -> tuple[int, int]:

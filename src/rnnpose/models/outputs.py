@@ -50,20 +50,45 @@ class CycleOutput(ReferenceView):
 @dataclass
 class RefinerOutput:
     """All cycles of one refinement; `T_final` is the last iteration's pose (batch B);
-    `usable`: `B` bool, the sample's inputs could be cropped (finite, in front of the camera)."""
+    `usable`: `B` bool, the sample's inputs could be cropped (finite, in front of the camera).
+    No cycle at all (`unrefined`): the initial poses, as the identity refiner returns them."""
 
     cycles: list[CycleOutput]
     T_final: Pose
     usable: Tensor
 
+    @classmethod
+    def unrefined(cls, T_init: Pose) -> "RefinerOutput":
+        """The output of a refinement that runs no iteration: `T_init` itself, every sample usable."""
+        return cls(cycles=[], T_final=T_init, usable=torch.ones(T_init.shape, dtype=torch.bool, device=T_init.device))
+
+    @property
+    def iterations(self) -> list[IterationOutput]:
+        """Every iteration of every cycle, in order (K * N of them)."""
+        return [it for cycle in self.cycles for it in cycle.iterations]
+
     @property
     def poses(self) -> list[Pose]:
-        """Every iteration's pose estimate, in order (K * N of them)."""
-        return [it.T_m2c for cycle in self.cycles for it in cycle.iterations]
+        """Every iteration's pose estimate, in order."""
+        return [it.T_m2c for it in self.iterations]
+
+    @property
+    def trajectory(self) -> Tensor:
+        """`B x (K N) x 4 x 4`: every iteration's pose estimate as matrices."""
+        poses = [T.matrix() for T in self.poses]
+        return torch.stack(poses, 1) if poses else self.T_final.matrix()[:, None][:, :0]  # B x 0 x 4 x 4
+
+    @property
+    def iteration_failed(self) -> Tensor:
+        """`B x (K N)` bool: the iterations that kept the previous pose."""
+        failed = [it.failed for it in self.iterations]
+        return torch.stack(failed, 1) if failed else self.usable.new_zeros(self.usable.shape[0], 0)
 
     @property
     def failed(self) -> Tensor:
         """`B` bool: no usable estimate. The inputs were unusable, every iteration's solve failed
-        (the pose returned is the initial one), or the final pose is not finite."""
-        every = torch.stack([it.failed for cycle in self.cycles for it in cycle.iterations]).all(0)
+        (the pose returned is the initial one), or the final pose is not finite. A refinement of no
+        iteration fails only where its pose is not usable."""
+        failed = self.iteration_failed
+        every = failed.all(1) & (failed.shape[1] > 0)
         return ~self.usable | every | ~torch.isfinite(self.T_final.data).all(-1)
