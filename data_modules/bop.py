@@ -21,22 +21,13 @@ from PIL import Image
 from torch.utils.data import DataLoader, Dataset
 
 from rnnpose.geometry import Camera, Pose
-from rnnpose.geometry.crops import observed_patch
+from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
 from rnnpose.geometry.perturb import PoseNoise, perturb_pose
-from rnnpose.objects import (
-    ObjectRegistry,
-    bop_object_id,
-    bop_object_name,
-    load_bop_models,
-    match_estimates,
-    read_bop_results,
-    read_scene_camera,
-    read_scene_gt,
-)
+from rnnpose.objects import BopFolder, ObjectRegistry, bop_object_id, bop_object_name, match_estimates, read_bop_results
+from rnnpose.objects.model import DEFAULT_NUM_POINTS
 
 log = logging.getLogger(__name__)
 
-RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
 # An initial pose for instances the estimator missed: the object 1 m in front of the camera.
 # The refiner runs on it like on any other, and the sample counts as wrong (`has_init` False).
 _MISSING_INIT = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0], [0, 0, 0, 1.0]])
@@ -53,39 +44,24 @@ class _Instance:
     T_init: np.ndarray | None
 
 
-def _rgb_path(folder: Path, im_id: int) -> Path:
-    for suffix in RGB_SUFFIXES:
-        path = folder / f"{im_id:06d}{suffix}"
-        if path.is_file():
-            return path
-    raise FileNotFoundError(f"image {im_id} not found in {folder} (expected {im_id:06d}.png or .jpg)")
-
-
 def scan_split(split_dir: Path, objects: ObjectRegistry, scene_ids=None) -> list[tuple[int, int, Path, np.ndarray, int, np.ndarray]]:
     """Every annotated instance of a known object: (scene, image, rgb path, K, obj_index, T_gt)."""
     split_dir = Path(split_dir)
-    if not split_dir.is_dir():
-        raise FileNotFoundError(f"BOP split folder {split_dir} does not exist")
-    scenes = sorted(p for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    folder = BopFolder(split_dir.parent, split_dir.name)
+    scenes = folder.scene_ids()
     if scene_ids is not None:
-        scenes = [p for p in scenes if int(p.name) in set(scene_ids)]
+        scenes = [s for s in scenes if s in set(scene_ids)]
     if not scenes:
         raise ValueError(f"{split_dir} holds no BOP scene folders (six-digit names with scene_gt.json inside)")
     names = set(objects.names)
     rows = []
-    for scene in scenes:
-        for required in ("scene_gt.json", "scene_camera.json", "rgb"):
-            if not (scene / required).exists():
-                raise FileNotFoundError(f"{scene} is not a BOP scene folder: {required} is missing")
-        gts, cameras = read_scene_gt(scene / "scene_gt.json"), read_scene_camera(scene / "scene_camera.json")
-        for im_id, instances in sorted(gts.items()):
-            if im_id not in cameras:
-                raise KeyError(f"{scene}/scene_camera.json has no camera for image {im_id}")
-            rgb = _rgb_path(scene / "rgb", im_id)
+    for scene_id in scenes:
+        for im_id, instances in sorted(folder.ground_truth(scene_id).items()):
+            K, rgb = folder.camera(scene_id, im_id), folder.rgb_path(scene_id, im_id)
             for inst in instances:
                 name = bop_object_name(inst.obj_id)
                 if name in names:
-                    rows.append((int(scene.name), im_id, rgb, cameras[im_id], objects.index(name), inst.T_m2c))
+                    rows.append((scene_id, im_id, rgb, K, objects.index(name), inst.T_m2c))
     return rows
 
 
@@ -104,7 +80,7 @@ class BopRefinementDataset(Dataset):
     """
 
     def __init__(self, split_dir: str | Path, objects: ObjectRegistry, init_poses: str | Path | None = None,
-                 noise: PoseNoise | None = None, patch_size: int = 320, patch_padding: float = 0.5,
+                 noise: PoseNoise | None = None, patch_size: int = PATCH_SIZE, patch_padding: float = PATCH_PADDING,
                  scene_ids=None, seed: int = 0) -> None:
         if (init_poses is None) == (noise is None):
             raise ValueError("give exactly one source of initial poses: init_poses (a results CSV) or noise")
@@ -181,18 +157,19 @@ class BopDataModule(L.LightningDataModule):
     def __init__(self, root: str, split: str = "test", models_dir: str = "models",
                  eval_models_dir: str | None = "models_eval", init_poses: str | None = None,
                  eval_noise: PoseNoise | None = None, train_noise: PoseNoise | None = None,
-                 num_points: int = 2048, batch_size: int = 8, num_workers: int = 0, patch_size: int = 320,
-                 patch_padding: float = 0.5, scene_ids=None, seed: int = 0) -> None:
+                 num_points: int = DEFAULT_NUM_POINTS, batch_size: int = 8, num_workers: int = 0,
+                 patch_size: int = PATCH_SIZE, patch_padding: float = PATCH_PADDING, scene_ids=None,
+                 seed: int = 0) -> None:
         super().__init__()
-        root_path = Path(root)
-        if not root_path.is_dir():
-            raise FileNotFoundError(f"BOP dataset folder {root_path} does not exist")
-        eval_dir = root_path / eval_models_dir if eval_models_dir and (root_path / eval_models_dir).is_dir() else None
-        self.objects = load_bop_models(root_path / models_dir, eval_models_dir=eval_dir, num_points=num_points)
-        csv = None if init_poses is None else (Path(init_poses) if Path(init_poses).is_absolute() else root_path / init_poses)
-        self.dataset = BopRefinementDataset(root_path / split, self.objects, csv, None if csv else eval_noise,
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        folder = BopFolder(root, split, models_dir, eval_models_dir)
+        self.objects = folder.objects(num_points)
+        csv = None if init_poses is None else folder.file(init_poses)
+        self.dataset = BopRefinementDataset(folder.split_dir, self.objects, csv, None if csv else eval_noise,
                                             patch_size, patch_padding, scene_ids, seed)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
+        self.patch_size, self.patch_padding = self.dataset.patch_size, self.dataset.patch_padding
 
     def _loader(self) -> DataLoader:
         return DataLoader(self.dataset, batch_size=self.batch_size, shuffle=False, num_workers=self.num_workers)

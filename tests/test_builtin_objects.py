@@ -52,9 +52,9 @@ def _symmetry_mismatch(mesh: trimesh.Trimesh, T: np.ndarray) -> tuple[float, flo
 
 def test_registry_of_at_least_six_objects(builtin):
     assert len(builtin) >= 6 and builtin.names == NAMES
-    assert builtin.points.shape == (len(NAMES), 256, 3)
+    assert builtin.num_points == 256
     assert (builtin.diameters >= 0.08).all() and (builtin.diameters <= 0.30).all()
-    assert int((~builtin.symmetric).sum()) >= len(NAMES) - 2
+    assert sum(not o.symmetric for o in builtin) >= len(NAMES) - 2
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -183,9 +183,10 @@ def _model(name, n=16, size=0.1):
 def test_registry_stacks_and_indexes():
     reg = ObjectRegistry([_model("a"), _model("b", size=0.2)])
     assert len(reg) == 2 and reg.names == ["a", "b"] and reg.index("b") == 1
-    assert reg.points.shape == (2, 16, 3) and reg.points.dtype == torch.float32
+    both = reg.batch([0, 1])
+    assert reg.num_points == 16 and both.points.shape == (2, 16, 3) and both.points.dtype == torch.float32
     torch.testing.assert_close(reg.diameters, torch.tensor([0.1, 0.2]) * np.sqrt(3))
-    assert reg.symmetric.dtype == torch.bool and not reg.symmetric.any()
+    assert both.symmetric.dtype == torch.bool and not both.symmetric.any()
     assert reg.subset(["b"]).names == ["b"]
     with pytest.raises(KeyError, match="'c'.*registry holds"):
         reg.index("c")
@@ -204,7 +205,7 @@ def test_load_mesh_folder(tmp_path):
     (tmp_path / "readme.txt").write_text("not a mesh")
     reg = load_mesh_folder(tmp_path, units="mm", num_points=32, symmetric=["roll"])
     assert reg.names == ["cube", "roll"]
-    assert reg.symmetric.tolist() == [False, True]
+    assert [o.symmetric for o in reg] == [False, True]
     assert reg.diameters[0] == pytest.approx(np.sqrt(3) * 0.1, rel=1e-6)
     with pytest.raises(ValueError, match="without a mesh file"):
         load_mesh_folder(tmp_path, symmetric=["ghost"])
@@ -243,8 +244,8 @@ def test_lmo_models_metadata(lmo_models, lmo_sample):
         assert obj.mesh.visual.kind == "vertex"
         assert obj.symmetric == (obj_id in (10, 11))
         assert obj.symmetries.shape == ((2 if obj_id in (10, 11) else 1), 4, 4)
-    assert lmo_models.points.shape == (8, 256, 3)
-    assert lmo_models.symmetric.tolist() == [i in (10, 11) for i in LMO_IDS]
+    assert lmo_models.num_points == 256 and len(lmo_models) == 8
+    assert [o.symmetric for o in lmo_models] == [i in (10, 11) for i in LMO_IDS]
 
 
 def test_lmo_eval_points_are_models_eval_vertices_in_metres(lmo_models, lmo_sample):

@@ -16,6 +16,7 @@ from rnnpose.objects.bop_scenes import (
     GtInstance,
     RejectedRow,
     best_estimates,
+    log_rejected,
     match_estimates,
     pair_estimates_with_gt,
     pose_from_bop,
@@ -25,6 +26,7 @@ from rnnpose.objects.bop_scenes import (
     read_scene_gt,
     read_test_targets,
 )
+from rnnpose.objects.bop_folder import BopFolder
 from rnnpose.objects.builtin import BUILTIN_OBJECTS, builtin_objects, builtin_mesh
 from rnnpose.objects.io import Units, concatenate_keeping_visuals, load_mesh, load_mesh_folder
 from rnnpose.objects.model import (
@@ -40,6 +42,7 @@ __all__ = [
     "BUILTIN_OBJECTS",
     "DEFAULT_NUM_POINTS",
     "BopEstimate",
+    "BopFolder",
     "BopResults",
     "BopTarget",
     "EvalPairs",
@@ -60,6 +63,7 @@ __all__ = [
     "load_bop_models",
     "load_mesh",
     "load_mesh_folder",
+    "log_rejected",
     "match_estimates",
     "pair_estimates_with_gt",
     "pose_from_bop",

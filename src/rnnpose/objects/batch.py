@@ -94,11 +94,6 @@ class ObjectBatch:
     def device(self) -> torch.device:
         return self.points.device
 
-    @property
-    def eval_points(self) -> list[Tensor]:
-        """Per sample `M_i x 3` host points for metrics (BOP: the vertices of models_eval)."""
-        return [o.eval_points for o in self.models]
-
     def select(self, index: list[int]) -> "ObjectBatch":
         """The batch of the samples `index` (host positions, in that order)."""
         rows = torch.tensor(index, dtype=torch.long)

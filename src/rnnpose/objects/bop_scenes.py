@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from rnnpose.objects.bop import MM_TO_M
+from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M
 
 ImageObjectKey = tuple[int, int, int]  # (scene_id, im_id, obj_id)
 log = logging.getLogger(__name__)
@@ -103,7 +104,7 @@ def read_test_targets(path: str | Path) -> list[BopTarget]:
 
 RESULTS_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 ROTATION_TOL = 1e-3  # max |R^T R - I|: LM-O's own ground-truth rotations are orthonormal to ~3e-4 only
-MIN_DISTANCE_MM = 10.0  # |t| below 1 cm: a translation in metres where BOP wants millimetres
+MIN_DISTANCE_MM = PLAUSIBLE_DISTANCE_M[0] / MM_TO_M  # |t| below it: a translation in metres where BOP wants mm
 
 
 @dataclass(frozen=True)
@@ -230,8 +231,7 @@ def match_estimates(results: BopResults, keys: Iterable[ImageObjectKey]) -> dict
     """
     keys, best = list(keys), best_estimates(results.estimates)
     matched = {k: best[k] for k in keys if k in best}
-    for row in results.rejected:
-        log.warning("%s", row)
+    log_rejected(results)
     n_matched = sum(k in matched for k in keys)
     log.info("%s: %d rows read, %d of %d instances matched, %d rows rejected",
              results.path, results.rows_read, n_matched, len(keys), len(results.rejected))
@@ -243,6 +243,12 @@ def match_estimates(results: BopResults, keys: Iterable[ImageObjectKey]) -> dict
             f"scenes {_ids(keys, 0)} and objects {_ids(keys, 2)}"
         )
     return matched
+
+
+def log_rejected(results: BopResults) -> None:
+    """One warning per rejected row of a results file: `path:line: reason`."""
+    for row in results.rejected:
+        log.warning("%s", row)
 
 
 def _ids(keys: Iterable[ImageObjectKey], field: int) -> list[int]:

@@ -22,6 +22,7 @@ from rnnpose.objects.registry import ObjectRegistry
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf")
 PLAUSIBLE_DIAMETER_M = (0.005, 10.0)  # objects a pose refiner sees: 5 mm to 10 m across
+PLAUSIBLE_DISTANCE_M = (0.01, 10.0)  # and their distance from the camera: 1 cm to 10 m
 
 
 class Units(str, Enum):

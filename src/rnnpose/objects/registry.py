@@ -13,9 +13,9 @@ from rnnpose.objects.model import ObjectModel
 class ObjectRegistry(Sequence[ObjectModel]):
     """An ordered, immutable sequence of `ObjectModel` with unique names.
 
-    Every object has the same number of surface points, so `points` stacks them into one
-    `num_obj x N x 3` tensor that batches index with `obj_index`. Evaluation points may differ
-    in number per object and stay a list.
+    Every object has the same number of surface points, so that the objects of a batch
+    (`batch(obj_index)`) stack into one `ObjectBatch`. Evaluation points may differ in number per
+    object.
     """
 
     def __init__(self, objects: Iterable[ObjectModel]):
@@ -30,9 +30,7 @@ class ObjectRegistry(Sequence[ObjectModel]):
         if len(set(counts.values())) != 1:
             raise ValueError(f"all objects need the same number of points, got {counts}")
         self._index = {n: i for i, n in enumerate(names)}
-        self._points = torch.stack([o.points for o in self._objects])  # num_obj x N x 3
         self._diameters = torch.tensor([o.diameter for o in self._objects], dtype=torch.float32)
-        self._symmetric = torch.tensor([o.symmetric for o in self._objects], dtype=torch.bool)
         self._keys = tuple(object_key(o) for o in self._objects)
 
     def __len__(self) -> int:
@@ -78,30 +76,10 @@ class ObjectRegistry(Sequence[ObjectModel]):
 
     @property
     def num_points(self) -> int:
-        return int(self._points.shape[1])
-
-    @property
-    def points(self) -> torch.Tensor:
-        """`num_obj x N x 3` float32 surface points, metres."""
-        return self._points
-
-    @property
-    def eval_points(self) -> list[torch.Tensor]:
-        """Per object `M_i x 3` float32 points for metrics."""
-        return [o.eval_points for o in self._objects]
+        return self._objects[0].num_points
 
     @property
     def diameters(self) -> torch.Tensor:
-        """`num_obj` float32 diameters, metres."""
+        """`num_obj` float32 diameters, metres (what the metrics are normalised by)."""
         return self._diameters
-
-    @property
-    def symmetric(self) -> torch.Tensor:
-        """`num_obj` bool: closest-point (ADD-S) variant for these objects."""
-        return self._symmetric
-
-    @property
-    def symmetries(self) -> list[torch.Tensor | None]:
-        """Per object `S x 4 x 4` symmetry transformations (identity included), or None."""
-        return [o.symmetries for o in self._objects]
 
