@@ -7,7 +7,7 @@ defaults:
   - data: synthetic
   - model: rnnpose
   - loss: rnnpose
-  - ablation: full        # after model and loss: ablations edit both
+  - ablation: full        # applied to the composed model and loss (rnnpose.ablation)
   - trainer: default
   - logger: wandb
   - callbacks: default

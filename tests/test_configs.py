@@ -15,6 +15,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
 from hydra_helpers import REPO, TINY, composed, group_options
+from rnnpose.ablation import apply_ablations
 from rnnpose.geometry.perturb import PoseNoise
 from rnnpose.hydra_utils import instantiate_datamodule, instantiate_dict, plain
 from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO
@@ -28,6 +29,7 @@ QUICK = ["+experiment=quickstart", *TINY]
 
 
 def _network_and_module(cfg):
+    apply_ablations(cfg)
     net = instantiate(cfg.model)
     loss = instantiate(cfg.loss)
     module = instantiate(cfg.module, _partial_=True)(net=net, loss=loss, config=plain(cfg))
@@ -106,6 +108,7 @@ def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_pa
     if experiment.startswith("ablation_"):
         with composed("train", ["+experiment=quickstart", *TINY, f"ablation={experiment.removeprefix('ablation_')}"],
                       tmp_path) as direct:
+            apply_ablations(direct)
             assert direct.model == cfg.model and direct.loss == cfg.loss
 
 
@@ -114,8 +117,29 @@ def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_pa
                                        ["+experiment=[quickstart,ablation_no_rect]", "ablation=no_lma"]])
 def test_ablations_combine(overrides, tmp_path):
     with composed("train", overrides, tmp_path) as cfg:
+        assert set(apply_ablations(cfg)) == {"no_rect", "no_lma"}
         assert cfg.model.field.rectify is False and cfg.loss.w_ma == 0.0
         assert cfg.loss.w_corr == 0.5 and cfg.model.field.context_mode == "3d"  # nothing else switched off
+
+
+@pytest.mark.parametrize("overrides, named", [
+    (["ablation=[2d_context,no_3d_context]"], r"2d_context and no_3d_context contradict .*model\.field\.context_mode"),
+    (["ablation=no_sim_score", "loss.w_desc=1.0"], r"no_sim_score sets loss\.w_desc=0\.0, the command line sets "
+                                                   r"loss\.w_desc=1\.0"),
+    (["ablation=no_3d_context", "model.field.context_encoder.scale=0.2"], r"model\.field\.context_encoder\.scale"),
+])
+def test_contradicting_ablations_fail_naming_the_keys(overrides, named, tmp_path):
+    with composed("train", overrides, tmp_path) as cfg:
+        with pytest.raises(ValueError, match=named):
+            apply_ablations(cfg)
+
+
+def test_an_ablation_is_one_key_whatever_the_merge_order(tmp_path):
+    """no_3d_context after the small network's own update block: its context_dim is still 0."""
+    with composed("train", ["+experiment=[ablation_no_3d_context,quickstart]"], tmp_path) as cfg:
+        apply_ablations(cfg)
+        net = instantiate(cfg.model)
+    assert net.field.context_encoder is None and net.field.update_block.context_dim == 0
 
 
 SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"}

@@ -1,2 +1,1 @@
-# @package _global_
 # The full RNNPose (paper Tab. 4, first row): nothing switched off.

@@ -1,8 +1,8 @@
-# @package _global_
 # w/o context: no context encoder; the GRU starts from a zero hidden state with no context input.
-model:
-  field:
-    context_mode: none
-    context_encoder: null
-    update_block:
-      context_dim: 0
+no_3d_context:
+  _target_: rnnpose.ablation.Ablation
+  _recursive_: false
+  implies:
+    model.field.context_mode: none
+    model.field.context_encoder: null
+    model.field.update_block.context_dim: 0

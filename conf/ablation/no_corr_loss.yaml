@@ -1,4 +1,6 @@
-# @package _global_
 # w/o L_corr: no supervision of the correspondence fields.
-loss:
-  w_corr: 0.0
+no_corr_loss:
+  _target_: rnnpose.ablation.Ablation
+  _recursive_: false
+  implies:
+    loss.w_corr: 0.0

@@ -1,10 +1,9 @@
-# @package _global_
 # w/o similarity score: the LM weights every foreground pixel equally; no descriptors, no L_desc.
-model:
-  field:
-    similarity:
-      disabled: true
-    descriptor_3d: null
-    descriptor_2d: null
-loss:
-  w_desc: 0.0
+no_sim_score:
+  _target_: rnnpose.ablation.Ablation
+  _recursive_: false
+  implies:
+    model.field.similarity.disabled: true
+    model.field.descriptor_3d: null
+    model.field.descriptor_2d: null
+    loss.w_desc: 0.0

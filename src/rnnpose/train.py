@@ -26,6 +26,7 @@ from hydra.utils import instantiate  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
+from rnnpose.ablation import apply_ablations  # noqa: E402
 from rnnpose.checkpoint import check_resumable, load_checkpoint, network_state_dict  # noqa: E402
 from rnnpose.evaluation import evaluate, evaluate_split, metrics_record, table, write_metrics  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
@@ -57,6 +58,7 @@ def train(cfg: DictConfig) -> dict | None:
     record, or None on other ranks or with `evaluate=false`. Raises `TrainingInterrupted` after
     saving the checkpoint when SIGTERM or SIGINT stopped the training.
     """
+    apply_ablations(cfg)
     L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
     if cfg.evaluate:
