@@ -12,6 +12,7 @@ from typing import Callable, Iterator
 import lightning as L
 from torch.utils.data import DataLoader, DistributedSampler
 
+from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE
 from rnnpose.geometry.perturb import DEEPIM_TRAIN, PAPER_ROBUST, PoseNoise
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Lighting
@@ -135,8 +136,8 @@ class SyntheticDataModule(L.LightningDataModule):
         batch_size: int = 8,
         num_workers: int = 0,
         seed: int = 0,
-        patch_size: int = 320,
-        patch_padding: float = 0.5,
+        patch_size: int = PATCH_SIZE,
+        patch_padding: float = PATCH_PADDING,
         image_size: tuple[int, int] = LINEMOD_SIZE,
         K: tuple[tuple[float, ...], ...] = LINEMOD_K,
         distance: tuple[float, float] = (0.5, 1.5),
@@ -154,6 +155,7 @@ class SyntheticDataModule(L.LightningDataModule):
         super().__init__()
         self.objects = objects if isinstance(objects, ObjectRegistry) else objects()
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
+        self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
         self.sizes = {Split.TRAIN: train_size, Split.VAL: val_size, Split.TEST: test_size}
         self.noise = {Split.TRAIN: train_noise, Split.VAL: eval_noise, Split.TEST: eval_noise}
         self.curriculum = curriculum

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from pathlib import Path
 
 import lightning as L
@@ -22,12 +21,13 @@ import numpy as np
 from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import WandbLogger
 
-from rnnpose.evaluation import METRIC_KEYS, evaluate, metrics_record, table, write_metrics
-from rnnpose.refiner import Refiner
+from rnnpose.evaluation import METRIC_KEYS, evaluate, metrics_record, split_loader, table, write_metrics
+from rnnpose.refiner import BASELINES, Refiner
 from rnnpose.visualize import contact_sheet
 
 from .curves import plot_curves
 from .images import log_image
+from .period import Period
 
 log = logging.getLogger(__name__)
 
@@ -39,13 +39,13 @@ class EvaluationCallback(Callback):
         split: the DataModule split (`val` or `test`; its `<split>_dataloader()` is used).
         every_n_train_steps: evaluation period in training steps (training's end is always evaluated).
         every_n_minutes: an evaluation period in minutes of training instead (or as well), for runs
-            that a time budget ends (rank 0's clock decides, for every rank).
+            that a time budget ends (rank 0's clock decides, for every rank: a `Period`).
         monitor: the mean metric that selects the best checkpoint (one of METRIC_KEYS).
         mode: `max` or `min`.
         dirpath: folder of `best.ckpt` and the JSON files; default `<default_root_dir>/checkpoints`.
         filename: name of the best checkpoint, without `.ckpt`.
         max_samples: evaluate only the split's first samples.
-        baselines: refiners evaluated once on the split for comparison (`identity`, `classical`).
+        baselines: refiners evaluated once on the split for comparison (`BASELINES` names).
         num_figures: refinement figures (one per object) logged per evaluation.
     """
 
@@ -58,17 +58,11 @@ class EvaluationCallback(Callback):
             raise ValueError(f"monitor must be one of {METRIC_KEYS}, got {monitor!r}")
         if mode not in ("max", "min"):
             raise ValueError(f"mode must be 'max' or 'min', got {mode!r}")
-        if every_n_train_steps is not None and every_n_train_steps < 1:
-            raise ValueError(f"every_n_train_steps must be >= 1 (or null), got {every_n_train_steps}")
-        if every_n_minutes is not None and not every_n_minutes > 0:
-            raise ValueError(f"every_n_minutes must be > 0 (or null), got {every_n_minutes}")
-        unknown = set(baselines) - {"identity", "classical"}
+        unknown = set(baselines) - set(BASELINES)
         if unknown:
-            raise ValueError(f"unknown baselines {sorted(unknown)}; choose from identity, classical")
+            raise ValueError(f"unknown baselines {sorted(unknown)}; choose from {', '.join(BASELINES)}")
         self.split = split
-        self.every_n_train_steps = None if every_n_train_steps is None else int(every_n_train_steps)
-        self.every_n_seconds = None if every_n_minutes is None else 60.0 * float(every_n_minutes)
-        self._next_due: float | None = None
+        self.period = Period(every_n_train_steps, every_n_minutes)
         self.monitor, self.mode = monitor, mode
         self.dirpath, self.filename, self.max_samples = dirpath, filename, max_samples
         self.baselines, self.num_figures = tuple(baselines), int(num_figures)
@@ -108,22 +102,15 @@ class EvaluationCallback(Callback):
                     log.info("held-out baseline %s (%s split): add_s_0.1d %.2f, auc_add_s %.2f", name, self.split,
                              self.baseline_records[name]["mean"]["add_s_0.1d"] or 0.0,
                              self.baseline_records[name]["mean"]["auc_add_s"] or 0.0)
-        self._next_due = None if self.every_n_seconds is None else time.monotonic() + self.every_n_seconds
+        self.period.restart()
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx: int) -> None:
         values = {k[: -len("_step")]: float(v) for k, v in trainer.callback_metrics.items()
                   if k.startswith("train/") and k.endswith("_step")}
         if values:
             self.history.append({"step": trainer.global_step, **values})
-        if self._due(trainer):
+        if self.period.due(trainer):
             self.run(trainer, pl_module)
-
-    def _due(self, trainer: L.Trainer) -> bool:
-        by_steps = self.every_n_train_steps is not None and trainer.global_step % self.every_n_train_steps == 0
-        by_clock = self._next_due is not None and time.monotonic() >= self._next_due
-        if self._next_due is not None and trainer.world_size > 1:
-            by_clock = bool(trainer.strategy.broadcast(by_clock, src=0))
-        return by_steps or by_clock
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self._last_evaluated_step != trainer.global_step and trainer.global_step > 0:
@@ -132,13 +119,11 @@ class EvaluationCallback(Callback):
     # --- evaluation ----------------------------------------------------------------------
     def run(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict:
         """Evaluate the network now; returns the metrics.json record of this evaluation."""
-        refiner = Refiner(pl_module.net, renderer=pl_module.renderer, device=pl_module.device, name="learned")
+        refiner = Refiner(pl_module.net, renderer=pl_module.renderer, device=pl_module.device)
         record, figures, metrics = self._evaluate(trainer, pl_module, refiner, figures=self.num_figures)
-        pl_module.net.train()
         step = trainer.global_step
         self._last_evaluated_step = step
-        if self.every_n_seconds is not None:
-            self._next_due = time.monotonic() + self.every_n_seconds
+        self.period.restart()
         for logger in trainer.loggers:  # not pl_module.log: this also runs when training ends
             logger.log_metrics({f"eval/{k}": math.nan if v is None else float(v) for k, v in record["mean"].items()},
                                step=step)
@@ -171,7 +156,7 @@ class EvaluationCallback(Callback):
     def _evaluate(self, trainer: L.Trainer, pl_module: L.LightningModule, refiner: Refiner,
                   figures: int) -> tuple[dict, dict, dict]:
         if self._loader is None:
-            self._loader = getattr(trainer.datamodule, f"{self.split}_dataloader")()
+            self._loader = split_loader(trainer.datamodule, self.split, key="callbacks.evaluation.split")()
         result = evaluate(refiner, self._loader, pl_module.objects, rank=trainer.global_rank,
                           world_size=trainer.world_size, max_samples=self.max_samples, figures=figures)
         record = metrics_record(result.metrics, refiner=refiner.name, data=self.split)
@@ -179,7 +164,7 @@ class EvaluationCallback(Callback):
 
     @staticmethod
     def _baseline(name: str, pl_module: L.LightningModule) -> Refiner:
-        return Refiner.baseline_like(name, pl_module.net, renderer=pl_module.renderer, device=pl_module.device)
+        return Refiner.baseline(name, pl_module.net, renderer=pl_module.renderer, device=pl_module.device)
 
     @staticmethod
     def _log_table(trainer: L.Trainer, record: dict) -> None:

@@ -4,8 +4,8 @@ few minutes (or steps) and on SIGTERM / Ctrl-C, and a CSV log that a resumed run
 - `AtomicCheckpointIO` (the Trainer's `plugins`): every checkpoint the Trainer writes (last.ckpt,
   best.ckpt, Lightning's hpc_ckpt) goes to a temporary file in the same folder, is fsynced and
   renamed over the old one, so a kill during a save leaves the previous file whole.
-- `LastCheckpoint` (`callbacks.model_checkpoint`): `last.ckpt` every `every_n_train_steps` steps,
-  or else every `every_n_minutes`, when training ends, and when the process gets SIGTERM (SLURM
+- `LastCheckpoint` (`callbacks.model_checkpoint`): `last.ckpt` every `every_n_train_steps` steps
+  or `every_n_minutes` (a `Period`), when training ends, and when the process gets SIGTERM (SLURM
   pre-emption, `kill`) or SIGINT (Ctrl-C): at the end of the step the ranks all-reduce the flag,
   all save, and training stops with `TrainingInterrupted`.
 - `ContinuedCSVLogger`: Lightning's CSVLogger, except that a reused version folder keeps its
@@ -19,7 +19,6 @@ import logging
 import os
 import signal
 from pathlib import Path
-from time import monotonic
 from typing import Any
 
 import lightning as L
@@ -29,6 +28,8 @@ from lightning.pytorch.callbacks import Checkpoint
 from lightning.pytorch.loggers import CSVLogger
 from lightning.pytorch.loggers.csv_logs import ExperimentWriter
 from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+from .period import Period
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +80,8 @@ class TrainingInterrupted(Exception):
 class LastCheckpoint(Checkpoint):
     """Keep the newest training state as `<dirpath>/<filename>.ckpt`.
 
-    Saved every `every_n_train_steps` steps when that is set, else every `every_n_minutes` of
-    training (what a crash can lose); always when training ends; and, with `save_on_signals`, at
+    Saved every `every_n_train_steps` steps or `every_n_minutes` of training since the last save
+    (what a crash can lose), whichever comes first; always when training ends; and, with `save_on_signals`, at
     the end of the step during which the process got SIGTERM or SIGINT, after which training stops
     with `TrainingInterrupted` (a second Ctrl-C stops at once, without saving). Under DDP the ranks
     decide together at every step end (`reduce_boolean_decision`), so a signal that reached one rank
@@ -91,23 +92,19 @@ class LastCheckpoint(Checkpoint):
     Args:
         dirpath: folder of the checkpoint; default `<default_root_dir>/checkpoints`.
         filename: its name without `.ckpt`.
-        every_n_train_steps: save every N steps (takes over from `every_n_minutes`).
-        every_n_minutes: save when this much training time has passed since the last save (None: never).
+        every_n_train_steps: save every N steps (None: by the clock only).
+        every_n_minutes: save when this much training time has passed since the last save (None: by
+            steps only; rank 0's clock decides, see `Period`).
         save_on_signals: handle SIGTERM and SIGINT during training as above.
     """
 
     def __init__(self, dirpath: str | None = None, filename: str = "last", every_n_train_steps: int | None = None,
                  every_n_minutes: float | None = 10.0, save_on_signals: bool = True) -> None:
-        if every_n_train_steps is not None and every_n_train_steps < 1:
-            raise ValueError(f"every_n_train_steps must be >= 1 or null, got {every_n_train_steps}")
-        if every_n_minutes is not None and every_n_minutes <= 0:
-            raise ValueError(f"every_n_minutes must be > 0 or null, got {every_n_minutes}")
+        self.period = Period(every_n_train_steps, every_n_minutes)
         self.dirpath, self.filename = dirpath, filename
-        self.every_n_train_steps, self.every_n_minutes = every_n_train_steps, every_n_minutes
         self.save_on_signals = save_on_signals
         self._signal: int | None = None
         self._replaced: dict[int, Any] = {}
-        self._last_save = monotonic()
 
     def path(self, trainer: L.Trainer) -> Path:
         folder = Path(self.dirpath) if self.dirpath else Path(trainer.default_root_dir) / "checkpoints"
@@ -117,7 +114,7 @@ class LastCheckpoint(Checkpoint):
         """Save now (every rank must call it), then flush the loggers so the logs reach this step."""
         path = self.path(trainer)
         trainer.save_checkpoint(path, weights_only=False)
-        self._last_save = monotonic()
+        self.period.restart()
         for logger in trainer.loggers:
             logger.save()
         if trainer.is_global_zero:
@@ -126,7 +123,8 @@ class LastCheckpoint(Checkpoint):
 
     # --- hooks ---------------------------------------------------------------------------
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._last_save, self._signal = monotonic(), None
+        self._signal = None
+        self.period.restart()
         if self.save_on_signals and not trainer.fast_dev_run:
             self._install()  # after Lightning's own SIGTERM handler, which this one replaces while training
 
@@ -135,7 +133,7 @@ class LastCheckpoint(Checkpoint):
         if trainer.fast_dev_run:
             return
         stop = trainer.strategy.reduce_boolean_decision(self._signal is not None, all=False)
-        if stop or self._due(trainer):
+        if stop or self.period.due(trainer):
             path = self.save(trainer)
             if stop:
                 raise TrainingInterrupted(self._signal, trainer.global_step, path)
@@ -149,14 +147,6 @@ class LastCheckpoint(Checkpoint):
         self._restore()
 
     # --- internals -----------------------------------------------------------------------
-    def _due(self, trainer: L.Trainer) -> bool:
-        if self.every_n_train_steps is not None:
-            return trainer.global_step % self.every_n_train_steps == 0
-        if self.every_n_minutes is None:
-            return False
-        late = monotonic() - self._last_save >= 60.0 * self.every_n_minutes
-        return trainer.strategy.reduce_boolean_decision(late, all=False)  # clocks differ between ranks
-
     def _install(self) -> None:
         for signum in STOP_SIGNALS:
             try:

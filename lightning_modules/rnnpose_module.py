@@ -42,7 +42,9 @@ class RNNPoseModule(L.LightningModule):
         renderer: the reference renderer; default: a `PyrenderRenderer` made on first use.
         objects: the object registry; default: the DataModule's `objects`, read in `setup`.
         config: the composed run configuration as a plain dict, saved as a hyperparameter so
-            that a checkpoint can rebuild its network and patch settings (`rnnpose.Refiner`).
+            that a checkpoint can rebuild its network (`rnnpose.Refiner.from_checkpoint`).
+        patch_size, patch_padding: the observed patch the network is trained on (the DataModule's),
+            saved as hyperparameters: the patch `rnnpose.Refiner.from_checkpoint` cuts.
         seed: seeds each step's random choices (the descriptor loss's pixels) together with the
             global step and the rank, so that a resumed run repeats the uninterrupted one.
     """
@@ -57,6 +59,8 @@ class RNNPoseModule(L.LightningModule):
         objects: ObjectRegistry | None = None,
         config: dict | None = None,
         seed: int = 0,
+        patch_size: int | None = None,
+        patch_padding: float | None = None,
     ) -> None:
         super().__init__()
         if config is not None and type(config) is not dict:
@@ -98,7 +102,7 @@ class RNNPoseModule(L.LightningModule):
                                  batch.get("mask_gt"), generator=self.step_generator())
         B = total.shape[0]
         self.log("train/loss", total.mean(), prog_bar=True, on_step=True, on_epoch=True, batch_size=B)
-        failed = torch.stack([it.failed for cycle in output.cycles for it in cycle.iterations]).float().mean()
+        failed = output.iteration_failed.float().mean()
         values = {f"train/{name}": value.mean() for name, value in terms.items()}
         values["train/lm_failed"] = failed
         self.log_dict(values, on_step=True, on_epoch=True, batch_size=B)

@@ -17,7 +17,8 @@ from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryV
 from hydra_helpers import REPO, TINY, composed, group_options
 from rnnpose.ablation import apply_ablations
 from rnnpose.geometry.perturb import PoseNoise
-from rnnpose.hydra_utils import instantiate_datamodule, instantiate_dict, plain
+from rnnpose.hydra_utils import build_refiner, instantiate_datamodule, instantiate_dict, plain
+from rnnpose.refiner import BASELINES
 from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO
 from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
 from rnnpose.losses import RNNPoseLoss
@@ -51,7 +52,7 @@ def test_group_folders_hold_the_documented_options():
     assert {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"} <= set(group_options("data"))
     assert {"default", "cpu", "gpu", "ddp", "ddp_cpu"} <= set(group_options("trainer"))
     assert {"wandb", "csv"} <= set(group_options("logger"))
-    assert set(group_options("refiner")) == {"learned", "identity", "oracle", "classical"}
+    assert set(group_options("refiner")) == {"learned", *BASELINES}
 
 
 def test_defaults_are_the_paper_settings(tmp_path):
@@ -201,11 +202,15 @@ def test_perturb_option_instantiates(perturb, tmp_path):
 @pytest.mark.parametrize("refiner", group_options("refiner"))
 def test_evaluate_refiner_option_composes(refiner, tmp_path):
     with composed("evaluate", [f"refiner={refiner}"], tmp_path) as cfg:
-        assert cfg.refiner.name == refiner
-        if refiner in ("oracle", "classical"):
-            loop = instantiate(cfg.model)
-            assert isinstance(loop.field, {"oracle": OracleField, "classical": DISField}[refiner])
-            assert sum(p.numel() for p in loop.parameters()) == 0  # no learned parts
+        if refiner == "learned":  # needs a checkpoint (test_refiner)
+            return
+        built = build_refiner(cfg, torch.device("cpu"))
+    assert built.name == refiner and built.uses_ground_truth == (refiner == "oracle")
+    if refiner in ("oracle", "classical"):
+        assert isinstance(built.loop.field, {"oracle": OracleField, "classical": DISField}[refiner])
+        assert sum(p.numel() for p in built.loop.parameters()) == 0  # no learned parts
+    else:
+        assert built.loop is None
 
 
 def test_module_hparams_are_plain_containers(tmp_path):

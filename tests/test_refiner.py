@@ -56,17 +56,48 @@ def test_checkpoint_rebuilds_its_network_and_patch_settings(checkpoint):
     assert rnnpose.Refiner.from_checkpoint(checkpoint, patch_size=96).patch_size == 96
 
 
-def test_evaluate_uses_the_trained_patch_size_unless_told(checkpoint, tmp_path):
+def test_evaluate_uses_the_trained_patch_size_unless_told(checkpoint, tmp_path, monkeypatch):
+    import rnnpose.evaluate
+
+    made = []
+    original = rnnpose.evaluate.instantiate_datamodule
+    monkeypatch.setattr(rnnpose.evaluate, "instantiate_datamodule", lambda *a, **k: made.append(original(*a, **k))
+                        or made[-1])
     base = ["refiner=learned", f"ckpt_path={checkpoint}", "data.test_size=2", "data.num_workers=0",
             "data.objects.num_points=128"]
     with composed("evaluate", base, tmp_path / "a") as cfg:
-        assert cfg.data.patch_size == 320  # the data config's default ...
         evaluate(cfg)
-        assert cfg.data.patch_size == 64  # ... replaced by the checkpoint's
+        assert cfg.data.patch_size == 320  # the data config stays as composed ...
     with composed("evaluate", [*base, "data.patch_size=96"], tmp_path / "b") as cfg:
         evaluate(cfg)
-        assert cfg.data.patch_size == 96  # an explicit override wins
+    assert [dm.patch_size for dm in made] == [64, 96]  # ... the checkpoint's patch, unless the command line sets one
     assert (tmp_path / "a" / "per_instance.csv").is_file() and list((tmp_path / "a" / "overlays").glob("*.png"))
+
+
+def test_checkpoints_without_patch_hyperparameters_still_load(checkpoint, tmp_path):
+    """A checkpoint written before the patch settings were the network's hyperparameters: its run's
+    data configuration gives them."""
+    saved = torch.load(checkpoint, weights_only=True)
+    assert (saved["hyper_parameters"]["patch_size"], saved["hyper_parameters"]["patch_padding"]) == (64, 0.5)
+    del saved["hyper_parameters"]["patch_size"], saved["hyper_parameters"]["patch_padding"]
+    old = tmp_path / "old.ckpt"
+    torch.save(saved, old)
+    refiner = rnnpose.Refiner.from_checkpoint(old)
+    assert (refiner.patch_size, refiner.patch_padding) == (64, 0.5) and refiner.checkpoint == old
+
+
+def test_a_refiner_leaves_the_network_in_the_mode_it_found(checkpoint):
+    refiner = rnnpose.Refiner.from_checkpoint(checkpoint)
+    refiner.loop.train()
+    refiner.loop.field.image_encoder.eval()  # a mixed state, e.g. a frozen part
+    objects = builtin_objects(num_points=128)
+    refiner.use_objects(objects)
+    image, K = torch.rand(1, 3, 64, 64), torch.tensor([[[80.0, 0, 32], [0, 80.0, 32], [0, 0, 1]]])
+    T = torch.eye(4)[None]
+    T[0, 2, 3] = 0.6
+    refiner.refine_patches(image, K, T, torch.tensor([objects.index("duck")]))
+    assert refiner.loop.training and refiner.loop.field.update_block.training
+    assert not refiner.loop.field.image_encoder.training
 
 
 def test_refine_a_full_frame_with_every_refiner():

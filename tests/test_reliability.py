@@ -21,7 +21,7 @@ from hydra_helpers import TINY, composed
 from rnnpose.checkpoint import CheckpointError, load_checkpoint
 from rnnpose.data_modules.synthetic_datamodule import StreamSampler
 from rnnpose.hydra_utils import WANDB_RUN_ID, instantiate_loggers, resume_path
-from rnnpose.lightning_modules import checkpointing
+from rnnpose.lightning_modules import period
 from rnnpose.lightning_modules.callbacks import EvaluationCallback
 from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO, TrainingInterrupted
 from rnnpose.train import train
@@ -94,12 +94,13 @@ def test_last_checkpoint_every_n_train_steps(tmp_path, saves):
 
 
 def test_time_interval_is_the_default(tmp_path, saves, monkeypatch):
-    monkeypatch.setattr(checkpointing, "monotonic", lambda: CLOCK[0])
+    monkeypatch.setattr(period, "monotonic", lambda: CLOCK[0])
     CLOCK[0] = 0.0
     with composed("train", ["+experiment=quickstart"], tmp_path) as cfg:
         assert cfg.callbacks.model_checkpoint.every_n_train_steps is None
         assert cfg.callbacks.model_checkpoint.every_n_minutes == 10
-    _train(tmp_path, "evaluate=false", "trainer.max_steps=7", f"+callbacks.clock._target_={__name__}.FakeClock")
+    _train(tmp_path, "evaluate=false", "trainer.max_steps=7", f"+callbacks.clock._target_={__name__}.FakeClock",
+           "callbacks.evaluation.every_n_minutes=null")  # the same clock would evaluate at every step
     assert [step for name, step in saves if name == "last.ckpt"] == [3, 6, 7]  # 12 minutes, 12 more, the end
 
 

@@ -4,4 +4,5 @@
 defaults:
   - override /model/field: dis
 refiner:
-  name: classical
+  _target_: rnnpose.refiner.Refiner
+  loop: ${model}

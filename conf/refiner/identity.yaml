@@ -1,4 +1,4 @@
 # @package _global_
 # The initial pose, unchanged: the floor every refiner must beat.
 refiner:
-  name: identity
+  _target_: rnnpose.refiner.Refiner.identity

@@ -1,5 +1,6 @@
 # @package _global_
 # A trained RNNPose: ckpt_path=PATH (its network and patch settings are read from the checkpoint).
 refiner:
-  name: learned
+  _target_: rnnpose.refiner.Refiner.from_checkpoint
+  path: ${ckpt_path}
 ckpt_path: ???

@@ -4,4 +4,5 @@
 defaults:
   - override /model/field: oracle
 refiner:
-  name: oracle
+  _target_: rnnpose.refiner.Refiner
+  loop: ${model}

@@ -22,7 +22,7 @@ from pathlib import Path  # noqa: E402
 
 import hydra  # noqa: E402
 import lightning as L  # noqa: E402
-from omegaconf import DictConfig, open_dict  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.evaluation import evaluate_split, table  # noqa: E402
@@ -32,20 +32,21 @@ from rnnpose.hydra_utils import (  # noqa: E402
     instantiate_datamodule,
     overridden,
     select_device,
-    use_trained_patch,
+    trained_patch_settings,
 )
+from rnnpose.refiner import Refiner  # noqa: E402
 
 log = logging.getLogger(__name__)
 
-def use_results(cfg: DictConfig) -> None:
-    """`results=PATH`: score a BOP results CSV as it is (the identity refiner on its poses)."""
-    if overridden("refiner") and cfg.refiner.name != "identity":
-        raise ValueError(f"results={cfg.results} scores a results file as it is; drop refiner={cfg.refiner.name}")
+
+def results_refiner(cfg: DictConfig, device) -> tuple[Refiner, dict]:
+    """`results=PATH`: score a BOP results CSV as it is, the identity refiner on its poses; and the
+    data setting that reads them."""
+    if overridden("refiner") and choice("refiner") != "identity":
+        raise ValueError(f"results={cfg.results} scores a results file as it is; drop refiner={choice('refiner')}")
     if "init_poses" not in cfg.data:
         raise ValueError(f"results= needs a BOP dataset (data=lmo_sample or a BOP data config), not data={choice('data')}")
-    with open_dict(cfg):
-        cfg.data.init_poses = cfg.results
-        cfg.refiner.name = "identity"
+    return Refiner.identity(device, name=f"results:{Path(cfg.results).name}"), {"init_poses": cfg.results}
 
 
 def run(cfg: DictConfig) -> dict:
@@ -53,13 +54,11 @@ def run(cfg: DictConfig) -> dict:
     L.seed_everything(cfg.seed, workers=True)
     device = select_device(cfg.device)
     if cfg.get("results"):
-        use_results(cfg)
-    elif cfg.refiner.name == "learned" and cfg.get("ckpt_path"):
-        use_trained_patch(cfg, cfg.data)
-    refiner = build_refiner(cfg, device)
-    if cfg.get("results"):
-        refiner.name = f"results:{Path(cfg.results).name}"
-    datamodule = instantiate_datamodule(cfg.data)
+        refiner, data = results_refiner(cfg, device)
+    else:  # a trained network's data is cut with its patch settings
+        refiner = build_refiner(cfg, device)
+        data = trained_patch_settings(refiner, cfg.data)
+    datamodule = instantiate_datamodule(cfg.data, **data)
     output_dir = Path(cfg.paths.output_dir)
     result, record = evaluate_split(refiner, datamodule, cfg.split, output_dir, data=choice("data", "synthetic"),
                                     figures=cfg.num_figures)

@@ -1,6 +1,7 @@
 """The evaluation loop shared by `rnnpose.evaluate`, the checkpoint evaluation during training and
 the end of `rnnpose.train`: refine every batch of a loader with an `rnnpose.Refiner`, accumulate
-the paper's metrics, optionally keep per-instance errors and pictures.
+the paper's metrics, optionally keep per-instance errors and pictures; and the comparison of
+trained weights with the baselines (`compare`) that ends a training.
 
 One rule for failures, here and in `rnnpose.refine`: an instance whose refinement failed (its
 pose could not be cropped or rendered, every solve failed, or the result is not finite) has no
@@ -15,13 +16,14 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Callable, Iterable, Mapping
 
 import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, Subset
 
+from rnnpose.geometry.perturb import PoseNoise
 from rnnpose.metrics import PoseErrorMetric, format_table, pose_errors
 from rnnpose.objects.batch import ObjectBatch
 from rnnpose.objects.registry import ObjectRegistry
@@ -40,6 +42,7 @@ METRIC_KEYS = (
     "trans_err_cm_median",
 )
 TABLE_KEYS = METRIC_KEYS + ("count",)
+SPLITS = ("val", "test")  # what a DataModule evaluates on
 INSTANCE_COLUMNS = ("scene_id", "im_id", "object", "add_s_init", "add_s", "add_s_init_d", "add_s_d",
                     "rot_err_deg_init", "rot_err_deg", "trans_err_cm_init", "trans_err_cm", "failed", "reason",
                     "iterations", "iterations_failed")
@@ -93,7 +96,7 @@ def evaluate(
         obj_index = batch["obj_index"]
         T_gt = batch["T_gt"]
         out = refiner.refine_patches(batch["image"], batch["K"], batch["T_init"], obj_index,
-                                     T_gt=T_gt if refiner.name == "oracle" else None)
+                                     T_gt=T_gt if refiner.uses_ground_truth else None)
         has_init = batch["has_init"].bool() if "has_init" in batch else torch.ones_like(out.failed.cpu())
         valid = ~out.failed.cpu() & has_init
         batch_objects = objects.batch(obj_index)
@@ -108,6 +111,15 @@ def evaluate(
                     result.figures[row["object"]] = _figure(batch, batch_objects, out, b)
     result.metrics = metric.compute()
     return result
+
+
+def split_loader(datamodule, split: str, key: str = "split") -> Callable[[], DataLoader]:
+    """The `<split>_dataloader` of `datamodule` for an evaluation split (`SPLITS`); a ValueError
+    naming the setting `key` otherwise."""
+    loader_of = getattr(datamodule, f"{split}_dataloader", None) if split in SPLITS else None
+    if not callable(loader_of):
+        raise ValueError(f"{key}={split!r}: choose {' or '.join(SPLITS)} (the splits of {type(datamodule).__name__})")
+    return loader_of
 
 
 def _identity_of(batch: Mapping[str, Tensor], b: int) -> dict:
@@ -127,10 +139,8 @@ def _log_failures(batch, objects, out: PatchRefinement) -> None:
 def failure_reasons(out: PatchRefinement) -> list[str | None]:
     """Why each sample failed (None where it did not)."""
     reasons: list[str | None] = [None] * len(out.failed)
-    if out.output is None:
-        return reasons
-    first = out.output.cycles[0]
-    rendered = first.render_mask.flatten(1).any(1)
+    cycles = out.output.cycles
+    rendered = cycles[0].render_mask.flatten(1).any(1) if cycles else out.output.usable
     finite = torch.isfinite(out.output.T_final.data).all(-1)
     for b in out.failed.nonzero()[:, 0].tolist():
         if not bool(out.output.usable[b]):
@@ -149,9 +159,8 @@ def _instance_rows(batch, objects, out: PatchRefinement, valid: Tensor) -> list[
     before = pose_errors(objects, batch["T_init"], T_gt, K)
     after = pose_errors(objects, out.T_m2c, T_gt, K, valid)
     reasons = failure_reasons(out)
-    iterations = out.trajectory.shape[1] if out.output is not None else 0
-    failed_steps = ([int(sum(bool(it.failed[b]) for c in out.output.cycles for it in c.iterations))
-                     for b in range(len(objects))] if out.output is not None else [0] * len(objects))
+    iterations = out.trajectory.shape[1]
+    failed_steps = out.output.iteration_failed.sum(1).tolist()
     rows = []
     for b, model in enumerate(objects.models):
         d = model.diameter
@@ -161,7 +170,7 @@ def _instance_rows(batch, objects, out: PatchRefinement, valid: Tensor) -> list[
                      "rot_err_deg_init": float(before["rot_err"][b]), "rot_err_deg": float(after["rot_err"][b]),
                      "trans_err_cm_init": float(before["trans_err"][b]), "trans_err_cm": float(after["trans_err"][b]),
                      "failed": bool(out.failed[b]) or not bool(valid[b]), "reason": reasons[b] or "",
-                     "iterations": iterations, "iterations_failed": failed_steps[b]})
+                     "iterations": iterations, "iterations_failed": int(failed_steps[b])})
     return rows
 
 
@@ -210,9 +219,7 @@ def evaluate_split(refiner: Refiner, datamodule, split: str, output_dir: str | P
     """`evaluate` on a DataModule's `<split>_dataloader()`; writes `metrics.json` (its record,
     plus `extra`), and with `instances` / `figures` `per_instance.csv` and `overlays/<object>.png`,
     into `output_dir`. Returns (the evaluation, the record)."""
-    loader_of = getattr(datamodule, f"{split}_dataloader", None)
-    if split not in ("train", "val", "test") or loader_of is None:
-        raise ValueError(f"split={split!r}: choose val or test (the splits of {type(datamodule).__name__})")
+    loader_of = split_loader(datamodule, split)
     datamodule.setup("test")
     result = evaluate(refiner, loader_of(), datamodule.objects, instances=instances, figures=figures)
     record = {**metrics_record(result.metrics, refiner=refiner.name, data=data), **(extra or {})}
@@ -252,3 +259,75 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
 def table(result: Mapping[str, dict]) -> str:
     """The per-object table of the metrics of metrics.json and the sample counts."""
     return format_table(result, metrics=TABLE_KEYS)
+
+
+# --- trained weights beside the baselines ---------------------------------------------------
+
+COMPARED = ("add_s_0.02d", "add_s_0.05d", "add_s_0.1d", "auc_add_s", "auc_adds")
+
+
+def compare(trained: Mapping[str, tuple[Refiner, dict]], datamodule, split: str, output_dir: str | Path, *,
+            data: str, baselines: Iterable[str] = (), noises: Mapping[str, PoseNoise] | None = None,
+            figures: int = 8) -> dict:
+    """Trained weights beside the baselines on a DataModule's split: the table that ends a training.
+
+    `trained` maps a name to (a refiner, its `weights` entry, e.g. `{"checkpoint": "best",
+    "step": 469}`). The first writes `metrics.json` in `output_dir`; each other one its own
+    `final_<name>/metrics.json`, and its `weights` and `mean` under `<name>` in metrics.json. The
+    `baselines` (`rnnpose.refiner.BASELINES` names, with the crops, cycles and solver of the first
+    refiner's loop) are evaluated on the same samples (`baselines` in the record). Under each of
+    `noises` (the DataModule's `use_eval_noise`) the first refiner and the baselines again:
+    `metrics_<noise>.json` and `noise_<noise>/`. Logs the comparison table; returns the record
+    of metrics.json.
+    """
+    output_dir = Path(output_dir)
+    records = {}
+    for name, (refiner, weights) in trained.items():
+        folder = output_dir if not records else output_dir / f"final_{name}"
+        result, records[name] = evaluate_split(refiner, datamodule, split, folder, data=data, figures=figures,
+                                               extra={"weights": weights})
+        log.info("evaluation of the %s weights (step %d) on the %s split:\n%s\nwritten to %s", weights["checkpoint"],
+                 weights["step"], split, table(result.metrics), folder / "metrics.json")
+    (first, (refiner, _)), *others = [(name, trained[name]) for name in records]
+    record = records[first]
+    for name, _ in others:
+        record[name] = {"weights": records[name]["weights"], "mean": records[name]["mean"]}
+    record["baselines"] = _baseline_means(baselines, refiner, datamodule, split, data)
+    comparison = {"": record}
+    for noise_name, noise in (noises or {}).items():
+        if not hasattr(datamodule, "use_eval_noise"):
+            log.warning("noises: %s has no evaluation noise to change; %s left out", type(datamodule).__name__,
+                        noise_name)
+            continue
+        datamodule.use_eval_noise(noise)
+        _, extra = evaluate_split(refiner, datamodule, split, output_dir / f"noise_{noise_name}", data=data, figures=0,
+                                  extra={"weights": record["weights"], "noise": noise_name})
+        extra["baselines"] = _baseline_means(baselines, refiner, datamodule, split, data)
+        write_metrics(output_dir / f"metrics_{noise_name}.json", extra)
+        comparison[noise_name] = extra
+    write_metrics(output_dir / "metrics.json", record)
+    log.info("the trained network (%s weights, step %d) beside the baselines, mean over objects:\n%s",
+             record["weights"]["checkpoint"], record["weights"]["step"], comparison_table(comparison))
+    return record
+
+
+def _baseline_means(names: Iterable[str], like: Refiner, datamodule, split: str, data: str) -> dict:
+    """Mean metrics of the baselines `names` on the split (its current noise), with `like`'s loop."""
+    means = {}
+    for name in names:
+        refiner = Refiner.baseline(name, like.loop, renderer=like.renderer, device=like.device)
+        result = evaluate(refiner, split_loader(datamodule, split)(), datamodule.objects)
+        means[name] = metrics_record(result.metrics, refiner=name, data=data)["mean"]
+    return means
+
+
+def comparison_table(comparison: Mapping[str, dict]) -> str:
+    """Learned and baselines, one row each per noise (`""`: the data's own eval noise)."""
+    lines = ["noise          | refiner   | " + " | ".join(f"{k:>11s}" for k in COMPARED)]
+    lines.append("-" * len(lines[0]))
+    for noise, record in comparison.items():
+        rows = {"learned": record["mean"], **record.get("baselines", {})}
+        for name, mean in rows.items():
+            cells = " | ".join("          -" if mean.get(k) is None else f"{mean[k]:11.2f}" for k in COMPARED)
+            lines.append(f"{(noise or 'eval noise'):14s} | {name:9s} | {cells}")
+    return "\n".join(lines)

@@ -19,11 +19,13 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from hydra.utils import get_class, instantiate
-from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+from omegaconf import DictConfig, OmegaConf, read_write
+from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
 log = logging.getLogger(__name__)
 
 INPUTS_KEY = "_inputs_"  # data configs list here the keys that only feed interpolations
+PATCH_KEYS = ("patch_size", "patch_padding")
 # Set by Lightning's DDP launcher in the parent process; left over, they would make the next
 # job of a multirun reuse this job's rendezvous port.
 _DDP_ENV = ("MASTER_ADDR", "MASTER_PORT", "NODE_RANK", "LOCAL_RANK", "WORLD_SIZE")
@@ -50,14 +52,15 @@ def overridden(key: str) -> bool:
     return any(o.split("=", 1)[0].lstrip("+~") == key for o in HydraConfig.get().overrides.task)
 
 
-def instantiate_datamodule(cfg: DictConfig):
-    """The DataModule of a `data/` config; keys listed in `_inputs_` (e.g. `models_dir`) feed the
-    config's interpolations and are not passed to the DataModule. A missing mandatory value
-    (`???`, e.g. `data.models_dir`) raises an error naming it."""
+def instantiate_datamodule(cfg: DictConfig, **settings):
+    """The DataModule of a `data/` config, with `settings` in place of its keys of the same names;
+    keys listed in `_inputs_` (e.g. `models_dir`) feed the config's interpolations and are not
+    passed to the DataModule. A missing mandatory value (`???`, e.g. `data.models_dir`) raises an
+    error naming it."""
     container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     for key in container.pop(INPUTS_KEY, []):
         container.pop(key, None)
-    return instantiate(container)
+    return instantiate({**container, **settings})
 
 
 def instantiate_dict(cfg: DictConfig | None) -> list[Any]:
@@ -83,52 +86,33 @@ def select_device(device: str) -> torch.device:
     return chosen
 
 
-def check_split(datamodule, split: str, key: str = "split") -> None:
-    """Fail, naming `key`, where `split` is not a split that `datamodule` can evaluate (as
-    `rnnpose.evaluation.evaluate_split` would, but before a training rather than after it)."""
-    if split not in ("train", "val", "test") or not callable(getattr(datamodule, f"{split}_dataloader", None)):
-        raise ValueError(f"{key}={split!r}: choose val or test (the splits of {type(datamodule).__name__})")
-
-
-REFINERS = ("learned", "identity", "oracle", "classical")
-PATCH_KEYS = ("patch_size", "patch_padding")
-
-
 def build_refiner(cfg: DictConfig, device: torch.device, **patch):
-    """The `rnnpose.Refiner` named by `cfg.refiner.name`: `learned` from `cfg.ckpt_path`, the loop
-    of `oracle` / `classical` from `cfg.model`; `patch`: patch settings (learned: the checkpoint's)."""
-    from rnnpose.refiner import Refiner
-
-    name = cfg.refiner.name
-    if name not in REFINERS:
-        raise ValueError(f"unknown refiner {name!r}; choose one of {REFINERS}")
+    """The `rnnpose.Refiner` of the `refiner/` choice (`cfg.refiner`, which names its constructor:
+    a checkpoint's network, a baseline around `cfg.model`'s loop, or the identity), with the
+    renderer of `cfg.renderer`; `patch`: patch settings where not None (learned: the checkpoint's
+    otherwise)."""
+    try:
+        node = OmegaConf.to_container(cfg.refiner, resolve=True, throw_on_missing=True)
+    except (MissingMandatoryValue, InterpolationToMissingValueError) as err:  # e.g. refiner=learned, no ckpt_path
+        key = str(err.msg).rsplit("Missing mandatory value:", 1)[-1].split()[0]
+        raise ValueError(f"refiner={choice('refiner')} needs {key}=... (mandatory, not given)") from None
     patch = {k: v for k, v in patch.items() if v is not None}
-    if name == "identity":
-        return Refiner.identity(**patch)
-    renderer = instantiate(cfg.renderer)
-    if name == "learned":
-        if not cfg.get("ckpt_path"):
-            raise ValueError("refiner=learned needs ckpt_path=PATH (a checkpoint of rnnpose.train)")
-        return Refiner.from_checkpoint(cfg.ckpt_path, device, renderer=renderer, **patch)
-    return Refiner(instantiate(cfg.model), renderer=renderer, device=device, name=name, **patch)
+    return instantiate(node, device=device, renderer=instantiate(cfg.renderer), **patch)
 
 
-def use_trained_patch(cfg: DictConfig, node: DictConfig, prefix: str = "data.") -> None:
-    """Give `node` the patch settings of `cfg.ckpt_path`'s training where the command line does not set
-    `<prefix>patch_size` / `<prefix>patch_padding`."""
-    from rnnpose.checkpoint import checkpoint_config, load_checkpoint
-    from rnnpose.refiner import trained_patch
-
-    config = checkpoint_config(load_checkpoint(cfg.ckpt_path))
-    if config is None:
-        return
-    saved = dict(zip(PATCH_KEYS, trained_patch(config)))
-    with open_dict(node):
-        for key in PATCH_KEYS:
-            if not overridden(prefix + key):
-                if node.get(key) != saved[key]:
-                    log.info("%s%s=%s from the checkpoint (the network was trained with it)", prefix, key, saved[key])
-                node[key] = saved[key]
+def trained_patch_settings(refiner, data: DictConfig, prefix: str = "data.") -> dict:
+    """The patch settings a trained network (`refiner.checkpoint`) was trained with, for the data
+    config `data` to cut its patches with where the command line does not set `<prefix><key>`;
+    nothing for a refiner that was not trained."""
+    if refiner.checkpoint is None:
+        return {}
+    settings = {}
+    for key in PATCH_KEYS:
+        if not overridden(prefix + key):
+            settings[key] = getattr(refiner, key)
+            if data.get(key) != settings[key]:
+                log.info("%s%s=%s from the checkpoint (the network was trained with it)", prefix, key, settings[key])
+    return settings
 
 
 def resume_path(ckpt_path: str | None, output_dir: str | Path, auto_resume: bool) -> str | None:

@@ -25,7 +25,7 @@ from torch import Tensor
 
 from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict
 from rnnpose.geometry import Camera, Pose
-from rnnpose.geometry.crops import observed_patch
+from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
 from rnnpose.models.classical_flow import DISField
 from rnnpose.models.loop import RefinementLoop
 from rnnpose.models.oracle_field import OracleField
@@ -37,10 +37,9 @@ from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
 
-# The paper's loop (Sec. 4.1) for the refiners without a checkpoint (oracle, classical).
-PAPER_LOOP = dict(num_cycles=3, num_iterations=4, crop_size=240, crop_padding=0.15, lm_steps=2, lm_damping=100.0,
-                  solver_stride=1)
-PATCH_SIZE, PATCH_PADDING = 320, 0.5  # the paper's observed patch
+# The baselines, by name: the field estimator each puts in a loop (None: the identity refiner, no loop).
+BASELINES: dict[str, type | None] = {"identity": None, "classical": DISField, "oracle": OracleField}
+REFINER_SETTINGS = ("patch_size", "patch_padding", "renderer", "name")  # a Refiner's, not its loop's
 
 
 @dataclass
@@ -48,14 +47,14 @@ class PatchRefinement:
     """A batch refined from its observed patches (what the evaluation reads).
 
     T_m2c: `B x 4 x 4` refined poses (the initial pose where `failed`); failed: `B` bool, no
-    usable estimate; trajectory: `B x (K N) x 4 x 4` the estimate after every iteration;
-    output: the loop's full `RefinerOutput` (None for the identity refiner).
+    usable estimate; trajectory: `B x (K N) x 4 x 4` the estimate after every iteration (none for
+    the identity refiner); output: the loop's full `RefinerOutput` (no cycle for the identity).
     """
 
     T_m2c: Tensor
     failed: Tensor
     trajectory: Tensor
-    output: RefinerOutput | None = None
+    output: RefinerOutput
 
 
 @dataclass
@@ -91,24 +90,34 @@ class Refiner:
 
     Args:
         loop: the refinement loop (its field estimator makes it learned, oracle or classical);
-            None: the identity refiner (returns the initial poses).
+            None: the identity refiner (returns the initial poses, through the same types).
         renderer: renders the reference images; default a `PyrenderRenderer` (EGL, headless).
         patch_size, patch_padding: the observed patch cut around the initial pose.
         device: where the loop runs.
-        name: what evaluations call this refiner (default from the field estimator).
+        name: what evaluations call this refiner (default from the field estimator: `BASELINES`'
+            names, else "learned").
+
+    A refinement runs the loop in evaluation mode and leaves it in the mode it found it (a
+    network that is being trained stays in training mode).
     """
 
     def __init__(self, loop: RefinementLoop | None = None, *, renderer: Renderer | None = None,
                  patch_size: int = PATCH_SIZE, patch_padding: float = PATCH_PADDING,
                  device: str | torch.device = "cpu", name: str | None = None) -> None:
         self.device = torch.device(device)
-        self.loop = None if loop is None else loop.to(self.device).eval()
+        self.loop = None if loop is None else loop.to(self.device)
         self._renderer = renderer
         self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
         self.name = name or _default_name(loop)
+        self.checkpoint: Path | None = None  # the checkpoint the network was read from (from_checkpoint)
         self._objects: list[ObjectModel] = []
         self._registry: ObjectRegistry | None = None
         self._features: dict[bytes, ObjectFeatures] = {}
+
+    @property
+    def uses_ground_truth(self) -> bool:
+        """Whether a refinement needs the true poses (`T_gt`): the oracle's."""
+        return self.loop is not None and self.loop.field.uses_ground_truth
 
     # --- construction ---------------------------------------------------------------------
     @classmethod
@@ -126,46 +135,42 @@ class Refiner:
                              "it was not written by rnnpose.train")
         loop = instantiate(config["model"])
         loop.load_state_dict(network_state_dict(checkpoint))
-        saved = trained_patch(config)
-        return cls(loop, renderer=renderer, device=device, name="learned",
-                   patch_size=saved[0] if patch_size is None else patch_size,
-                   patch_padding=saved[1] if patch_padding is None else patch_padding)
+        saved = trained_patch(checkpoint)
+        refiner = cls(loop.eval(), renderer=renderer, device=device,
+                      patch_size=saved[0] if patch_size is None else patch_size,
+                      patch_padding=saved[1] if patch_padding is None else patch_padding)
+        refiner.checkpoint = Path(path)
+        return refiner
 
     @classmethod
     def classical(cls, device: str | torch.device = "cpu", preset: str = "medium", **settings) -> "Refiner":
         """OpenCV DIS optical flow with the same loop and solver (no learned parts). `settings`:
-        loop (`RefinementLoop`) and patch settings; the paper's by default."""
-        return cls._baseline(DISField(preset), "classical", device, settings)
+        `RefinementLoop`'s (the paper's loop by default) and `Refiner`'s."""
+        return cls._around(DISField(preset), device, settings)
 
     @classmethod
     def oracle(cls, device: str | torch.device = "cpu", **settings) -> "Refiner":
         """The ground-truth field with the same loop and solver: it needs `T_gt` at every call."""
-        return cls._baseline(OracleField(), "oracle", device, settings)
+        return cls._around(OracleField(), device, settings)
 
     @classmethod
-    def identity(cls, **settings) -> "Refiner":
-        """The initial poses, unchanged: the floor every refiner must beat."""
-        return cls(None, name="identity", **settings)
+    def identity(cls, device: str | torch.device = "cpu", **settings) -> "Refiner":
+        """The initial poses, unchanged: the floor every refiner must beat. `settings`: `Refiner`'s."""
+        return cls(None, device=device, **settings)
 
     @classmethod
-    def baseline_like(cls, name: str, loop: RefinementLoop, **kwargs) -> "Refiner":
-        """The `identity` or `classical` refiner with the crops, cycles (the evaluation ones) and
-        solver of `loop`: the baselines a trained network is compared with. `kwargs`: `Refiner`'s."""
-        if name == "identity":
-            return cls.identity(**{k: v for k, v in kwargs.items() if k != "device"})
-        if name != "classical":
-            raise ValueError(f"unknown baseline {name!r}; choose identity or classical")
-        K, N = loop.eval_cycles or loop.num_cycles, loop.eval_iterations or loop.num_iterations
-        same = RefinementLoop(field=DISField(), num_cycles=K, num_iterations=N, crop_size=loop.crop_size,
-                              crop_padding=loop.crop_padding, lm_steps=loop.lm_steps, lm_damping=loop.lm_damping,
-                              solver_stride=loop.solver_stride)
-        return cls(same, name="classical", **kwargs)
+    def baseline(cls, name: str, like: RefinementLoop, **settings) -> "Refiner":
+        """The baseline `name` (one of `BASELINES`) with the crops, cycles and solver of `like`
+        (`like.with_field`): what a trained network is compared with. `settings`: `Refiner`'s."""
+        if name not in BASELINES:
+            raise ValueError(f"unknown baseline {name!r}; choose from {', '.join(BASELINES)}")
+        field_estimator = BASELINES[name]
+        return cls(None if field_estimator is None else like.with_field(field_estimator()), **settings)
 
     @classmethod
-    def _baseline(cls, field_estimator, name: str, device, settings: dict) -> "Refiner":
-        patch = {k: settings.pop(k) for k in ("patch_size", "patch_padding", "renderer") if k in settings}
-        loop = RefinementLoop(field=field_estimator, **{**PAPER_LOOP, **settings})
-        return cls(loop, device=device, name=name, **patch)
+    def _around(cls, field_estimator, device, settings: dict) -> "Refiner":
+        own = {k: settings.pop(k) for k in REFINER_SETTINGS if k in settings}
+        return cls(RefinementLoop(field=field_estimator, **settings), device=device, **own)
 
     # --- objects --------------------------------------------------------------------------
     def add_object(self, label: str, mesh: str | Path | trimesh.Trimesh | ObjectModel, units: str | None = None, *,
@@ -258,20 +263,28 @@ class Refiner:
                        T_gt: Tensor | None = None) -> PatchRefinement:
         """Refine a batch of observed patches (`B x 3 x P x P`, their `K B x 3 x 3`), the samples
         the DataModules yield; `obj_index` into `objects`. A failed sample keeps its initial pose."""
+        if self.uses_ground_truth and T_gt is None:
+            raise ValueError(f"the {self.name} refiner needs the true poses (T_gt)")
         device = self.device
         image, K, T_init = image.to(device), K.to(device), T_init.to(device)
-        if self.loop is None:
-            B = T_init.shape[0]
-            return PatchRefinement(T_init, torch.zeros(B, dtype=torch.bool, device=device), T_init[:, None])
-        if self.loop.field.uses_ground_truth and T_gt is None:
-            raise ValueError(f"the {self.name} refiner needs the true poses (T_gt)")
-        objects = self.objects.batch(obj_index).to(device)
-        output = self.loop(image, K, T_init, objects, self.renderer,
-                           T_gt=None if T_gt is None else T_gt.to(device), features=self._object_features(objects))
+        output = self._run(image, K, T_init, obj_index, None if T_gt is None else T_gt.to(device))
         failed = output.failed
         T_final = torch.where(failed[:, None, None], T_init, output.T_final.matrix())
-        trajectory = torch.stack([T.matrix() for T in output.poses], 1)  # B x KN x 4 x 4
-        return PatchRefinement(T_final, failed, trajectory, output)
+        return PatchRefinement(T_final, failed, output.trajectory, output)
+
+    def _run(self, image: Tensor, K: Tensor, T_init: Tensor, obj_index: Tensor, T_gt: Tensor | None) -> RefinerOutput:
+        """The loop's output in evaluation mode; every module of the loop gets its own mode back."""
+        if self.loop is None:
+            return RefinerOutput.unrefined(Pose.from_4x4(T_init))
+        objects = self.objects.batch(obj_index).to(self.device)
+        modes = [(module, module.training) for module in self.loop.modules()]
+        self.loop.eval()
+        try:
+            return self.loop(image, K, T_init, objects, self.renderer, T_gt=T_gt,
+                             features=self._object_features(objects))
+        finally:
+            for module, training in modes:
+                module.training = training
 
     def _object_features(self, objects: ObjectBatch) -> Any:
         """The field estimator's per-object features, computed once per object."""
@@ -292,10 +305,18 @@ class Refiner:
         return ObjectFeatures.cat([self._features[key] for key in objects.keys])
 
 
-def trained_patch(config: dict) -> tuple[int, float]:
-    """(patch_size, patch_padding) of a run's configuration (`data`), the paper's where absent."""
-    data = config.get("data") or {}
-    return int(data.get("patch_size", PATCH_SIZE)), float(data.get("patch_padding", PATCH_PADDING))
+def trained_patch(checkpoint: dict) -> tuple[int, float]:
+    """(patch_size, patch_padding) a checkpoint's network was trained with: its hyperparameters
+    (`RNNPoseModule`'s); in a checkpoint written before they were, its run's `data` configuration;
+    the defaults where neither has them."""
+    hparams = checkpoint.get("hyper_parameters") or {}
+    data = (checkpoint_config(checkpoint) or {}).get("data") or {}
+
+    def saved(key: str, default):
+        value = hparams.get(key)
+        return data.get(key, default) if value is None else value
+
+    return int(saved("patch_size", PATCH_SIZE)), float(saved("patch_padding", PATCH_PADDING))
 
 
 def as_uint8_frame(rgb: np.ndarray | Tensor) -> np.ndarray:
@@ -329,6 +350,5 @@ def _pose_matrix(T, what: str, check_rotation: bool = True) -> Tensor:
 
 
 def _default_name(loop: RefinementLoop | None) -> str:
-    if loop is None:
-        return "identity"
-    return {OracleField: "oracle", DISField: "classical"}.get(type(loop.field), "learned")
+    field_estimator = None if loop is None else type(loop.field)
+    return next((name for name, kind in BASELINES.items() if kind is field_estimator), "learned")

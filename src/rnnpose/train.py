@@ -6,7 +6,8 @@
     python -m rnnpose.train ckpt_path=PATH                    resume a run
     python -m rnnpose.train ... hydra.run.dir=DIR             the same command again resumes DIR's run
 
-Wiring only: the configs name every object (`_target_`), `train` builds and connects them.
+Wiring only: the configs name every object (`_target_`); `train` builds them, fits and tests (the
+comparison with the baselines is `rnnpose.evaluation.compare`).
 """
 
 from __future__ import annotations
@@ -27,10 +28,9 @@ from omegaconf import DictConfig  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.ablation import apply_ablations  # noqa: E402
-from rnnpose.checkpoint import check_resumable, load_checkpoint, network_state_dict  # noqa: E402
-from rnnpose.evaluation import evaluate, evaluate_split, metrics_record, table, write_metrics  # noqa: E402
+from rnnpose.checkpoint import check_resumable, load_checkpoint  # noqa: E402
+from rnnpose.evaluation import compare, split_loader  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
-    check_split,
     check_training_length,
     choice,
     ddp_relaunch_under_multirun,
@@ -67,12 +67,13 @@ def train(cfg: DictConfig) -> dict | None:
     checkpoint = load_checkpoint(ckpt_path) if ckpt_path is not None else None  # a bad file fails here, naming it
     datamodule = instantiate_datamodule(cfg.data)
     if cfg.evaluate:
-        check_split(datamodule, cfg.eval_split, key="eval_split")
+        split_loader(datamodule, cfg.eval_split, key="eval_split")  # fail now, not after the training
     net = instantiate(cfg.model)
     renderer = instantiate(cfg.renderer)
     config = plain(cfg)
     module = instantiate(cfg.module, _partial_=True)(net=net, loss=instantiate(cfg.loss), renderer=renderer,
-                                                     config=config)
+                                                     config=config, patch_size=datamodule.patch_size,
+                                                     patch_padding=datamodule.patch_padding)
     if checkpoint is not None:
         check_resumable(checkpoint, ckpt_path, config, module.state_dict())
         log.info("resuming from %s at step %d", ckpt_path, checkpoint["global_step"])
@@ -88,93 +89,42 @@ def train(cfg: DictConfig) -> dict | None:
             trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
         record = None
         if cfg.evaluate and trainer.is_global_zero:
-            record = final_evaluation(trainer, module, datamodule, cfg, output_dir)
+            record = final_comparison(trainer, module, datamodule, cfg, output_dir)
     finally:
         _finish_loggers(loggers)
         release_process_group()
     return record
 
 
-def final_evaluation(trainer: L.Trainer, module, datamodule, cfg: DictConfig, output_dir: Path) -> dict:
-    """The test-set evaluation at the end of training.
-
-    The best held-out checkpoint's weights write metrics.json (and, where those are not the last
-    weights, the last ones `final_last/`, with a `last` entry in metrics.json); each record says
-    which weights it evaluated (`weights`). The `final_baselines` (identity, classical) are
-    evaluated on the same test set (`baselines` in the record), and the whole comparison is
-    repeated under each of `test_noises` (metrics_<name>.json): the table printed at the end.
-    """
-    device = select_device(cfg.device)
-    last_step = trainer.global_step
-    callback = next((cb for cb in trainer.callbacks if getattr(cb, "best_path", None)), None)
-    runs = [("last", None, last_step)]
-    if callback is not None and Path(callback.best_path).is_file() and callback.best_step != last_step:
-        runs = [("best", callback.best_path, callback.best_step), ("last", None, last_step)]
-    last_weights = {k: v.detach().clone() for k, v in module.net.state_dict().items()}
-    data = choice("data", "synthetic")
-    records = {}
-    for name, path, step in runs:
-        module.net.load_state_dict(last_weights if path is None else network_state_dict(load_checkpoint(path)))
-        refiner = Refiner(module.net, renderer=module.renderer, device=device, name="learned")
-        folder = output_dir if not records else output_dir / f"final_{name}"
-        weights = {"checkpoint": name if path else "last", "step": int(step)}
-        result, record = evaluate_split(refiner, datamodule, cfg.eval_split, folder, data=data,
-                                        figures=cfg.get("num_figures", 8), extra={"weights": weights})
-        log.info("evaluation of the %s weights (step %d) on the %s split:\n%s\nwritten to %s", name, step,
-                 cfg.eval_split, table(result.metrics), folder / "metrics.json")
-        records[name] = record
-    record = next(iter(records.values()))
-    if len(records) > 1:
-        record["last"] = {"weights": records["last"]["weights"], "mean": records["last"]["mean"]}
-    module.net.load_state_dict(network_state_dict(load_checkpoint(runs[0][1])) if runs[0][1] else last_weights)
-    comparison = {"": record}
-    record["baselines"] = _baselines(cfg, module, datamodule, device, data)
-    for noise_name, noise_cfg in (cfg.get("test_noises") or {}).items():
-        if not hasattr(datamodule, "use_eval_noise"):
-            log.warning("test_noises: %s has no evaluation noise to change; %s left out", type(datamodule).__name__,
-                        noise_name)
-            continue
-        datamodule.use_eval_noise(instantiate(noise_cfg))
-        refiner = Refiner(module.net, renderer=module.renderer, device=device, name="learned")
-        _, extra = evaluate_split(refiner, datamodule, cfg.eval_split, output_dir / f"noise_{noise_name}", data=data,
-                                  figures=0, extra={"weights": record["weights"], "noise": noise_name})
-        extra["baselines"] = _baselines(cfg, module, datamodule, device, data)
-        write_metrics(output_dir / f"metrics_{noise_name}.json", extra)
-        comparison[noise_name] = extra
-    write_metrics(output_dir / "metrics.json", record)
-    log.info("the trained network (%s weights, step %d) beside the baselines, mean over objects:\n%s",
-             record["weights"]["checkpoint"], record["weights"]["step"], comparison_table(comparison))
-    module.net.load_state_dict(last_weights)
-    for logger in trainer.loggers:  # test/<metric>: what a wandb sweep optimises
+def final_comparison(trainer: L.Trainer, module, datamodule, cfg: DictConfig, output_dir: Path) -> dict:
+    """The test-set evaluation at the end of training: `rnnpose.evaluation.compare` of the trained
+    weights (`trained_refiners`) with `final_baselines` under the data's evaluation noise and each of
+    `test_noises`; the mean metrics are logged as `test/<metric>` (what a wandb sweep optimises)."""
+    noises = {name: instantiate(noise) for name, noise in (cfg.get("test_noises") or {}).items()}
+    record = compare(trained_refiners(trainer, module, select_device(cfg.device)), datamodule, cfg.eval_split,
+                     output_dir, data=choice("data", "synthetic"), baselines=cfg.get("final_baselines") or (),
+                     noises=noises, figures=cfg.get("num_figures", 8))
+    for logger in trainer.loggers:
         logger.log_metrics({f"test/{k}": v for k, v in record["mean"].items() if v is not None},
                            step=trainer.global_step)
         logger.save()
     return record
 
 
-def _baselines(cfg: DictConfig, module, datamodule, device, data: str) -> dict:
-    """Mean metrics of `cfg.final_baselines` on the test split (its current noise)."""
-    means = {}
-    for name in cfg.get("final_baselines") or ():
-        refiner = Refiner.baseline_like(name, module.net, renderer=module.renderer, device=device)
-        result = evaluate(refiner, getattr(datamodule, f"{cfg.eval_split}_dataloader")(), datamodule.objects)
-        means[name] = metrics_record(result.metrics, refiner=name, data=data)["mean"]
-    return means
-
-
-COMPARED = ("add_s_0.02d", "add_s_0.05d", "add_s_0.1d", "auc_add_s", "auc_adds")
-
-
-def comparison_table(comparison: dict[str, dict]) -> str:
-    """Learned and baselines, one row each per test noise (`""`: the data's own eval noise)."""
-    lines = ["noise          | refiner   | " + " | ".join(f"{k:>11s}" for k in COMPARED)]
-    lines.append("-" * len(lines[0]))
-    for noise, record in comparison.items():
-        rows = {"learned": record["mean"], **record.get("baselines", {})}
-        for name, mean in rows.items():
-            cells = " | ".join("          -" if mean.get(k) is None else f"{mean[k]:11.2f}" for k in COMPARED)
-            lines.append(f"{(noise or 'eval noise'):14s} | {name:9s} | {cells}")
-    return "\n".join(lines)
+def trained_refiners(trainer: L.Trainer, module, device) -> dict[str, tuple[Refiner, dict]]:
+    """The weights a training ends with, as refiners with their `weights` entry: the best held-out
+    checkpoint's (read from it) where that is not the last step, then the last weights (the
+    module's network)."""
+    step = trainer.global_step
+    refiners = {}
+    callback = next((cb for cb in trainer.callbacks if getattr(cb, "best_path", None)), None)
+    if callback is not None and Path(callback.best_path).is_file() and callback.best_step != step:
+        refiners["best"] = (Refiner.from_checkpoint(callback.best_path, device, renderer=module.renderer),
+                            {"checkpoint": "best", "step": int(callback.best_step)})
+    last = Refiner(module.net, renderer=module.renderer, device=device, patch_size=module.hparams.patch_size,
+                   patch_padding=module.hparams.patch_padding)
+    refiners["last"] = (last, {"checkpoint": "last", "step": int(step)})
+    return refiners
 
 
 def _finish_loggers(loggers: list) -> None:
