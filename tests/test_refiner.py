@@ -14,7 +14,7 @@ import rnnpose
 from hydra_helpers import REPO, TINY, composed, run_cli
 from rnnpose.evaluate import run as evaluate
 from rnnpose.models import Field, FieldEstimator, FixedField, RefinementLoop
-from rnnpose.objects import builtin_objects, read_bop_results
+from rnnpose.objects import BopFolder, builtin_objects, read_bop_results
 from rnnpose.refine import refine_bop, write_bop_csv
 from rnnpose.train import train
 
@@ -157,7 +157,7 @@ def test_failed_refinements_are_left_out_and_counted_wrong(lmo_sample, tmp_path)
     refiner = rnnpose.Refiner(RefinementLoop(field=NoField(), crop_size=32, num_cycles=1, num_iterations=1), name="none")
     refiner.use_objects(_lmo_objects(lmo_sample))
     out = tmp_path / "none.csv"
-    counts = refine_bop(refiner, lmo_sample, "test", lmo_sample / "init_poses" / "coarse_lmo-test.csv", out)
+    counts = refine_bop(refiner, BopFolder(lmo_sample), lmo_sample / "init_poses" / "coarse_lmo-test.csv", out)
     assert counts["refined"] == 0 and counts["failed"] == 127 and counts["rejected"] == 14
     assert out.read_text().splitlines() == ["scene_id,im_id,obj_id,score,R,t,time"]
 

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, Subset
+from tqdm import tqdm
 
 from rnnpose.geometry.perturb import PoseNoise
 from rnnpose.metrics import PoseErrorMetric, format_table, pose_errors
@@ -77,13 +78,15 @@ def evaluate(
     max_samples: int | None = None,
     instances: bool = False,
     figures: int = 0,
+    progress: bool = False,
 ) -> Evaluation:
     """Refine every batch of `loader` (the README's sample keys) and measure the estimates.
 
     With `world_size > 1` (inside an initialised process group) rank r refines every
     world_size-th sample (`shard`) and the metrics are gathered over all ranks, which must all
     call this. `max_samples` limits the evaluation to the loader's first samples; `instances`
-    keeps one row per instance; `figures` draws the first instance of up to that many objects.
+    keeps one row per instance; `figures` draws the first instance of up to that many objects;
+    `progress` shows a progress bar (instances done, rate, time left).
     """
     if world_size > 1 and not isinstance(loader, DataLoader):
         raise ValueError("a distributed evaluation needs a DataLoader of a map-style dataset to shard")
@@ -92,7 +95,10 @@ def evaluate(
     refiner.use_objects(objects)
     metric = PoseErrorMetric.from_registry(objects, sync_on_compute=world_size > 1)
     result = Evaluation(metrics={})
+    total = len(loader.dataset) if isinstance(loader, DataLoader) else None
+    bar = tqdm(total=total, desc=f"evaluating ({refiner.name})", unit="instance", disable=not progress)
     for batch in loader:
+        bar.update(len(batch["obj_index"]))
         obj_index = batch["obj_index"]
         T_gt = batch["T_gt"]
         out = refiner.refine_patches(batch["image"], batch["K"], batch["T_init"], obj_index,
@@ -109,6 +115,7 @@ def evaluate(
             for b, row in enumerate(rows):
                 if len(result.figures) < figures and row["object"] not in result.figures:
                     result.figures[row["object"]] = _figure(batch, batch_objects, out, b)
+    bar.close()
     result.metrics = metric.compute()
     return result
 
@@ -216,12 +223,12 @@ def write_metrics(path: str | Path, record: Mapping) -> Path:
 
 def evaluate_split(refiner: Refiner, datamodule, split: str, output_dir: str | Path, *, data: str,
                    instances: bool = True, figures: int = 8, extra: Mapping | None = None) -> tuple[Evaluation, dict]:
-    """`evaluate` on a DataModule's `<split>_dataloader()`; writes `metrics.json` (its record,
-    plus `extra`), and with `instances` / `figures` `per_instance.csv` and `overlays/<object>.png`,
-    into `output_dir`. Returns (the evaluation, the record)."""
+    """`evaluate` on a DataModule's `<split>_dataloader()`, with a progress bar; writes
+    `metrics.json` (its record, plus `extra`), and with `instances` / `figures` `per_instance.csv`
+    and `overlays/<object>.png`, into `output_dir`. Returns (the evaluation, the record)."""
     loader_of = split_loader(datamodule, split)
     datamodule.setup("test")
-    result = evaluate(refiner, loader_of(), datamodule.objects, instances=instances, figures=figures)
+    result = evaluate(refiner, loader_of(), datamodule.objects, instances=instances, figures=figures, progress=True)
     record = {**metrics_record(result.metrics, refiner=refiner.name, data=data), **(extra or {})}
     output_dir = Path(output_dir)
     write_metrics(output_dir / "metrics.json", record)

@@ -41,16 +41,16 @@ import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.hydra_utils import build_refiner, select_device  # noqa: E402
 from rnnpose.objects import (  # noqa: E402
     BopEstimate,
+    BopFolder,
     best_estimates,
     bop_object_id,
     bop_object_name,
-    load_bop_models,
+    log_rejected,
     pose_from_bop,
     read_bop_results,
-    read_scene_camera,
-    read_scene_gt,
 )
 from rnnpose.objects.bop import MM_TO_M  # noqa: E402
+from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M  # noqa: E402
 from rnnpose.refiner import Refiner, RefineResult  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -58,16 +58,22 @@ BOP_COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
 
 # --- BOP mode -------------------------------------------------------------------------------
-def refine_bop(refiner: Refiner, root: Path, split: str, init_poses: Path, output: Path, *,
+def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Path, *,
                hypotheses: str = "best", batch_size: int = 8) -> dict:
-    """Refine the rows of `init_poses` on the images of `root/split`; write the BOP CSV `output`.
+    """Refine the rows of `init_poses` on the images of a BOP dataset; write the BOP CSV `output`.
 
     `hypotheses`: `best` (the highest-score valid row per image and object) or `all` (every
-    valid row). Returns counts: rows read, refined, failed, rejected.
+    valid row). Rejected rows are reported with their line and reason, and rows of an image that
+    the dataset does not have with the reason; both are left out. Returns counts: rows read,
+    rejected, not in the dataset, refined, failed.
     """
     if hypotheses not in ("best", "all"):
         raise ValueError(f"hypotheses must be 'best' or 'all', got {hypotheses!r}")
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1 (instances refined at once), got {batch_size}")
+    check_output(output, input_path=init_poses)
     results = read_bop_results(init_poses)
+    log_rejected(results)
     rows = list(best_estimates(results.estimates).values()) if hypotheses == "best" else list(results.estimates)
     known = {bop_object_id(name) for name in refiner.objects.names}
     unknown = sorted({r.obj_id for r in rows} - known)
@@ -77,31 +83,19 @@ def refine_bop(refiner: Refiner, root: Path, split: str, init_poses: Path, outpu
     for row in rows:
         if row.obj_id in known:
             by_image[(row.scene_id, row.im_id)].append(row)
+    outside = _images_outside(folder, by_image, init_poses)
     if not by_image:
         raise ValueError(f"{init_poses}: no row to refine (read {results.rows_read}, rejected {len(results.rejected)})")
-    split_dir = Path(root) / split
-    cameras, gts = {}, {}
     written, failed = [], 0
     for scene_id, im_id in tqdm(sorted(by_image), desc=f"refining ({refiner.name})", unit="image"):
-        scene = split_dir / f"{scene_id:06d}"
-        if scene_id not in cameras:
-            cameras[scene_id] = read_scene_camera(scene / "scene_camera.json")
-            if refiner.loop is not None and refiner.loop.field.uses_ground_truth:
-                gts[scene_id] = read_scene_gt(scene / "scene_gt.json")
-        if im_id not in cameras[scene_id]:
-            raise KeyError(f"{scene}/scene_camera.json has no camera for image {im_id}")
-        rgb = _read_rgb(scene / "rgb", im_id)
-        todo = by_image[(scene_id, im_id)]
+        rgb, K, todo = folder.read_rgb(scene_id, im_id), folder.camera(scene_id, im_id), by_image[(scene_id, im_id)]
         start = time.perf_counter()
         refined: list[RefineResult] = []
         for i in range(0, len(todo), batch_size):
             chunk = todo[i:i + batch_size]
-            T_gts = None
-            if gts:
-                T_gts = [_ground_truth(gts[scene_id], im_id, r.obj_id, scene) for r in chunk]
-            refined += refiner.refine_batch([rgb] * len(chunk), [cameras[scene_id][im_id]] * len(chunk),
-                                            [r.T_m2c for r in chunk], [bop_object_name(r.obj_id) for r in chunk],
-                                            T_gts=T_gts)
+            T_gts = [_ground_truth(folder, r) for r in chunk] if refiner.uses_ground_truth else None
+            refined += refiner.refine_batch([rgb] * len(chunk), [K] * len(chunk), [r.T_m2c for r in chunk],
+                                            [bop_object_name(r.obj_id) for r in chunk], T_gts=T_gts)
         seconds = time.perf_counter() - start
         for row, result in zip(todo, refined):
             if result.failed:
@@ -111,11 +105,43 @@ def refine_bop(refiner: Refiner, root: Path, split: str, init_poses: Path, outpu
                 continue
             written.append((row, result.T_m2c, seconds))
     write_bop_csv(output, written)
-    counts = {"rows_read": results.rows_read, "rejected": len(results.rejected), "refined": len(written),
-              "failed": failed}
-    log.info("%s: %d rows read, %d rejected, %d refined, %d failed (left out); wrote %s", init_poses,
-             counts["rows_read"], counts["rejected"], counts["refined"], failed, output)
+    counts = {"rows_read": results.rows_read, "rejected": len(results.rejected), "not_in_dataset": outside,
+              "refined": len(written), "failed": failed}
+    log.info("%s: %d rows read, %d rejected, %d not in the dataset, %d refined, %d failed (left out); wrote %s",
+             init_poses, counts["rows_read"], counts["rejected"], outside, counts["refined"], failed, output)
     return counts
+
+
+def _images_outside(folder: BopFolder, by_image: dict[tuple[int, int], list[BopEstimate]], init_poses: Path) -> int:
+    """Drop from `by_image` the images the dataset does not have, naming each and why; the number
+    of rows dropped. A file none of whose images is in the dataset is an error naming the scenes."""
+    asked = sorted({scene for scene, _ in by_image})
+    dropped = 0
+    for key in sorted(by_image):
+        reason = folder.has_image(*key)
+        if reason is not None:
+            rows = by_image.pop(key)
+            dropped += len(rows)
+            log.warning("%s: %d row(s) of scene %d, image %d left out: %s", init_poses, len(rows), *key, reason)
+    if dropped and not by_image:
+        present = folder.scene_ids()
+        raise ValueError(f"{init_poses}: no row is for an image of {folder.split_dir}: the file's rows are for scenes "
+                         f"{asked}, the split holds scenes {present}")
+    return dropped
+
+
+def check_output(output: Path, input_path: Path | None = None, key: str = "output") -> None:
+    """Fail, naming `key`, where `output` cannot be written: it is the input file, or a folder on
+    its way is a file."""
+    output = Path(output)
+    if input_path is not None and output.resolve() == Path(input_path).resolve():
+        raise ValueError(f"{key}={output} is the file of initial poses it would overwrite (data.init_poses): "
+                         "write the refined poses elsewhere")
+    for parent in output.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{key}={output}: {parent} is a file, not a folder")
+            break
 
 
 def write_bop_csv(path: Path, rows: list[tuple[BopEstimate, np.ndarray, float]]) -> Path:
@@ -132,32 +158,27 @@ def write_bop_csv(path: Path, rows: list[tuple[BopEstimate, np.ndarray, float]])
     return path
 
 
-def _read_rgb(folder: Path, im_id: int) -> np.ndarray:
-    for suffix in (".png", ".jpg", ".jpeg"):
-        path = folder / f"{im_id:06d}{suffix}"
-        if path.is_file():
-            return np.asarray(Image.open(path).convert("RGB"))
-    raise FileNotFoundError(f"image {im_id} not found in {folder} (expected {im_id:06d}.png or .jpg)")
-
-
-def _ground_truth(scene_gt: dict, im_id: int, obj_id: int, scene: Path) -> np.ndarray:
-    instances = [g for g in scene_gt.get(im_id, []) if g.obj_id == obj_id]
+def _ground_truth(folder: BopFolder, row: BopEstimate) -> np.ndarray:
+    instances = [g for g in folder.ground_truth(row.scene_id).get(row.im_id, []) if g.obj_id == row.obj_id]
     if len(instances) != 1:
-        raise ValueError(f"{scene}/scene_gt.json: image {im_id} has {len(instances)} instances of object {obj_id}; "
-                         "the oracle needs exactly one")
+        raise ValueError(f"{folder.scene_dir(row.scene_id)}/scene_gt.json: image {row.im_id} has {len(instances)} "
+                         f"instances of object {row.obj_id}; the oracle needs exactly one")
     return instances[0].T_m2c
 
 
 # --- single mode ----------------------------------------------------------------------------
-def read_camera(path: Path) -> np.ndarray:
-    """K (3 x 3) from a BOP `camera.json` (`fx, fy, cx, cy`) or a `scene_camera.json` entry (`cam_K`)."""
+def read_camera(path: Path) -> tuple[np.ndarray, tuple[int, int] | None]:
+    """K (3 x 3) from a BOP `camera.json` (`fx, fy, cx, cy`) or a `scene_camera.json` entry (`cam_K`),
+    and the image size (width, height) where the file gives it."""
     data = json.loads(Path(path).read_text())
+    size = (int(data["width"]), int(data["height"])) if "width" in data and "height" in data else None
     if "cam_K" in data:
-        return np.asarray(data["cam_K"], dtype=np.float64).reshape(3, 3)
+        return np.asarray(data["cam_K"], dtype=np.float64).reshape(3, 3), size
     try:
-        return np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], dtype=np.float64)
+        K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], dtype=np.float64)
     except KeyError as err:
         raise ValueError(f"{path}: not a BOP camera file (needs fx, fy, cx, cy or cam_K; missing {err})") from None
+    return K, size
 
 
 def read_init_pose(path: Path) -> np.ndarray:
@@ -177,18 +198,27 @@ def read_init_pose(path: Path) -> np.ndarray:
     T = np.asarray(data["T_m2c"] if isinstance(data, dict) else data, dtype=np.float64)
     if T.shape != (4, 4):
         raise ValueError(f"{path}: expected a 4 x 4 pose in metres, got shape {T.shape}")
+    distance, (near, far) = float(np.linalg.norm(T[:3, 3])), PLAUSIBLE_DISTANCE_M
+    if np.isfinite(distance) and not near <= distance <= far:
+        raise ValueError(f"{path}: |t| = {distance:.4g} m is implausible for a pose (expected {near:g} to {far:g} m): "
+                         "a 4 x 4 JSON pose is in metres; is its translation in millimetres? (a JSON with "
+                         "cam_R_m2c / cam_t_m2c takes millimetres)")
     return T
 
 
 def refine_single(refiner: Refiner, image: Path, camera: Path, mesh: Path, init: Path, output: Path, *,
                   units: str, T_gt: np.ndarray | None = None) -> RefineResult:
     """Refine one pose; writes `output` (JSON) and `<output stem>_overlay.png` beside it."""
+    output = Path(output)
+    check_output(output)
     rgb = np.asarray(Image.open(image).convert("RGB"))
-    K = read_camera(camera)
+    K, size = read_camera(camera)
+    if size is not None and size != (rgb.shape[1], rgb.shape[0]):
+        raise ValueError(f"{image} is {rgb.shape[1]} x {rgb.shape[0]} pixels, the camera of {camera} is for "
+                         f"{size[0]} x {size[1]}: its K does not describe this image")
     label = Path(mesh).stem
     refiner.add_object(label, mesh, units=units)
     result = refiner.refine(rgb, K, read_init_pose(init), label, T_gt=T_gt)
-    output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     record = {"T_m2c": result.T_m2c.tolist(), "failed": result.failed, "refiner": refiner.name,
               "R": result.T_m2c[:3, :3].reshape(-1).tolist(), "t_mm": (result.T_m2c[:3, 3] / MM_TO_M).tolist(),
@@ -218,14 +248,11 @@ def run(cfg: DictConfig):
     if "init_poses" not in data or "root" not in data:
         raise ValueError("BOP mode needs a BOP data config (data=lmo_sample, or data.root=... for another "
                          "dataset) with data.init_poses=<results CSV>")
-    root = Path(data.root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"BOP dataset folder {root} does not exist")
-    csv_path = Path(data.init_poses) if Path(data.init_poses).is_absolute() else root / data.init_poses
-    eval_dir = root / data.eval_models_dir if data.get("eval_models_dir") and (root / data.eval_models_dir).is_dir() \
-        else None
-    refiner.use_objects(load_bop_models(root / data.models_dir, eval_models_dir=eval_dir, num_points=data.num_points))
-    return refine_bop(refiner, root, data.split, csv_path, Path(cfg.output), hypotheses=cfg.hypotheses,
+    folder = BopFolder(data.root, data.split, data.models_dir, data.get("eval_models_dir"))
+    init_poses = folder.file(data.init_poses)
+    check_output(Path(cfg.output), input_path=init_poses)  # before the models are read
+    refiner.use_objects(folder.objects(data.num_points))
+    return refine_bop(refiner, folder, init_poses, Path(cfg.output), hypotheses=cfg.hypotheses,
                       batch_size=data.batch_size)
 
 

@@ -32,7 +32,7 @@ from rnnpose.models.oracle_field import OracleField
 from rnnpose.models.outputs import RefinerOutput
 from rnnpose.models.recurrent_field import ObjectFeatures
 from rnnpose.objects.batch import ObjectBatch
-from rnnpose.objects.io import Units, load_mesh
+from rnnpose.objects.io import PLAUSIBLE_DIAMETER_M, PLAUSIBLE_DISTANCE_M, Units, load_mesh
 from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
@@ -245,9 +245,12 @@ class Refiner:
         for rgb, K, T, i in zip(images, Ks, T0, obj_index.tolist()):
             frame = torch.tensor(as_uint8_frame(rgb)).permute(2, 0, 1)[None].double() / 255.0
             camera = Camera.from_K(torch.as_tensor(np.asarray(K), dtype=torch.float64)[None], frame.shape[-1:-3:-1])
-            patch, patch_camera, _ = observed_patch(frame, camera, Pose.from_4x4(T[None]),
-                                                    objects[i].points.double()[None], self.patch_size,
-                                                    self.patch_padding)
+            try:
+                patch, patch_camera, _ = observed_patch(frame, camera, Pose.from_4x4(T[None]),
+                                                        objects[i].points.double()[None], self.patch_size,
+                                                        self.patch_padding)
+            except ValueError as err:
+                raise ValueError(f"{objects[i].name} at T_init: {err}{units_hint(objects[i], T)}") from None
             patches.append(patch[0].float().clamp(0, 1))
             patch_K.append(patch_camera.K[0].float())
         T_gt = None if T_gts is None else torch.stack([_pose_matrix(T, "T_gt", check_rotation=False)
@@ -319,6 +322,20 @@ def trained_patch(checkpoint: dict) -> tuple[int, float]:
     return int(saved("patch_size", PATCH_SIZE)), float(saved("patch_padding", PATCH_PADDING))
 
 
+def units_hint(model: ObjectModel, T_init: Tensor) -> str:
+    """What looks wrong with the units of an object and its pose where a crop fails ("" if nothing)."""
+    hints = []
+    low, high = PLAUSIBLE_DIAMETER_M
+    if not low <= model.diameter <= high:
+        hints.append(f"the object is {model.diameter * 1e3:.3g} mm across (expected {low * 1e3:g} mm to {high:g} m): "
+                     "are its mesh's units the ones given to add_object (units=)?")
+    distance, (near, far) = float(T_init[:3, 3].norm()), PLAUSIBLE_DISTANCE_M
+    if not near <= distance <= far:
+        hints.append(f"T_init is {distance:.3g} m from the camera (expected {near:g} to {far:g} m): poses are in "
+                     "metres; is its translation in millimetres?")
+    return "".join(f"; {hint}" for hint in hints)
+
+
 def as_uint8_frame(rgb: np.ndarray | Tensor) -> np.ndarray:
     """An `H x W x 3` frame (uint8, or float in [0, 1]; numpy or torch) as uint8 numpy."""
     frame = rgb.detach().cpu().numpy() if isinstance(rgb, Tensor) else np.asarray(rgb)
@@ -327,10 +344,14 @@ def as_uint8_frame(rgb: np.ndarray | Tensor) -> np.ndarray:
     if frame.dtype != np.uint8:
         if not np.isfinite(frame).all():
             raise ValueError("the frame has non-finite values")
+        if frame.min() < -FRAME_ATOL or frame.max() > 1 + FRAME_ATOL:
+            raise ValueError(f"a float frame must be in [0, 1], this one spans [{frame.min():.4g}, {frame.max():.4g}] "
+                             "(a frame in [0, 255]: pass it as uint8, or divide it by 255)")
         frame = (np.clip(frame, 0, 1) * 255).round().astype(np.uint8)
     return np.ascontiguousarray(frame)
 
 
+FRAME_ATOL = 1e-3  # a float frame's excursion beyond [0, 1] that is rounding, not another range
 ROTATION_ATOL = 1e-3  # orthonormality accepted in input poses (BOP ground truth holds to ~3e-4)
 
 
