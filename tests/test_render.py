@@ -338,6 +338,36 @@ def test_forked_worker_renders_after_the_parent(renderer, torus):
     assert child.exitcode == 0 and queue.get(timeout=5) == expected
 
 
+RENDER_THEN_STEP = """
+import importlib.util, sys
+import torch, trimesh
+from rnnpose.objects import ObjectModel
+from rnnpose.render import PyrenderRenderer
+mesh = trimesh.creation.box((0.1, 0.1, 0.1))
+obj = ObjectModel("box", mesh, torch.zeros(8, 3), diameter=0.17, symmetric=False)
+T = torch.eye(4)[None]
+T[0, 2, 3] = 0.5
+K = torch.tensor([[[60.0, 0, 16], [0, 60.0, 16], [0, 0, 1]]])
+assert PyrenderRenderer().render([obj], T, K, (32, 32)).mask.any()
+if importlib.util.find_spec("triton") is not None:  # loaded before the GL context, not by the step below
+    assert "triton" in sys.modules and "torch._dynamo" in sys.modules
+layer = torch.nn.Linear(4, 1)
+optimiser = torch.optim.Adam(layer.parameters())
+layer(torch.ones(2, 4)).sum().backward()
+optimiser.step()
+print("stepped")
+"""
+
+
+def test_an_optimiser_steps_after_a_render_in_a_fresh_process():
+    """The order that crashed with a CUDA build of torch and Mesa's EGL (triton imported after the
+    first EGL context): render first, then the optimiser's first step, in a new interpreter."""
+    import subprocess
+
+    result = subprocess.run([sys.executable, "-c", RENDER_THEN_STEP], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0 and "stepped" in result.stdout, result.stderr[-3000:]
+
+
 @pytest.mark.parametrize("env, devices, expected", [
     ({}, 1, 0),
     ({"LOCAL_RANK": "3"}, 8, 3),

@@ -10,6 +10,7 @@ ranks; each mesh is uploaded once and afterwards only shown or hidden.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import threading
 from dataclasses import dataclass
@@ -137,10 +138,26 @@ class _CachedMesh:
     mesh: trimesh.Trimesh  # kept alive so that its id() in the cache key is never reused
 
 
+def load_llvm_users_first() -> None:
+    """Import triton, which torch loads lazily (the first optimiser step imports `torch._dynamo`),
+    before the first EGL context loads Mesa's LLVM: with PyPI's CUDA build of torch on a machine
+    without a GPU, triton imported after a Mesa render crashed the process (segmentation fault).
+    Nothing to do where triton is not installed (torch's CPU builds)."""
+    if importlib.util.find_spec("triton") is None:
+        return
+    import torch._dynamo  # noqa: F401  (what the optimiser imports; it loads triton)
+
+    try:
+        import triton  # noqa: F401
+    except ImportError:  # a triton that does not import is torch's to report, when it needs it
+        pass
+
+
 class _GLContext:
     """The process's EGL context, one offscreen framebuffer (resized on demand) and one scene."""
 
     def __init__(self) -> None:
+        load_llvm_users_first()
         if os.environ.get("PYOPENGL_PLATFORM") == "egl" and "EGL_DEVICE_ID" not in os.environ:
             from pyrender.platforms import egl
             os.environ["EGL_DEVICE_ID"] = str(egl_device_id(os.environ, len(egl.query_devices())))
