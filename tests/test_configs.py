@@ -16,7 +16,7 @@ from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryV
 
 from hydra_helpers import REPO, TINY, composed, group_options
 from rnnpose.ablation import apply_ablations
-from rnnpose.geometry.perturb import PoseNoise
+from rnnpose.geometry.perturb import LMO_COARSE, NoiseMixture, PoseNoise
 from rnnpose.hydra_utils import build_refiner, instantiate_datamodule, instantiate_dict, plain
 from rnnpose.refiner import BASELINES
 from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO
@@ -47,7 +47,8 @@ def mesh_dir(tmp_path_factory):
 
 def test_group_folders_hold_the_documented_options():
     assert set(ABLATIONS) == set(group_options("ablation"))
-    experiments = {"quickstart", "lmo_synthetic"} | {f"ablation_{a}" for a in ABLATIONS if a != "full"}
+    experiments = {"quickstart", "lmo_synthetic", "lmo_real", "ablation_study"}
+    experiments |= {f"ablation_{a}" for a in ABLATIONS if a != "full"}
     assert experiments == set(group_options("experiment"))
     assert {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"} <= set(group_options("data"))
     assert {"default", "cpu", "gpu", "ddp", "ddp_cpu"} <= set(group_options("trainer"))
@@ -100,13 +101,13 @@ def test_ablation_instantiates_for_both_model_sizes(ablation, model, tmp_path):
 
 @pytest.mark.parametrize("experiment", group_options("experiment"))
 def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_path):
-    selection = "quickstart" if experiment == "quickstart" else f"[quickstart,{experiment}]"
+    selection = experiment if experiment in ("quickstart", "ablation_study") else f"[quickstart,{experiment}]"
     with composed("train", [f"+experiment={selection}", *TINY], tmp_path) as cfg:
         net, _, module = _network_and_module(cfg)
         trainer = instantiate(cfg.trainer, callbacks=instantiate_dict(cfg.callbacks), logger=False)
     assert cfg.model.field.update_block.hidden_dim == 64  # the small network
     assert isinstance(trainer, L.Trainer) and trainer.max_steps == 2
-    if experiment.startswith("ablation_"):
+    if experiment.startswith("ablation_") and experiment != "ablation_study":
         with composed("train", ["+experiment=quickstart", *TINY, f"ablation={experiment.removeprefix('ablation_')}"],
                       tmp_path) as direct:
             apply_ablations(direct)
@@ -143,16 +144,19 @@ def test_an_ablation_is_one_key_whatever_the_merge_order(tmp_path):
     assert net.field.context_encoder is None and net.field.update_block.context_dim == 0
 
 
-SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"}
+SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes", "lmo_realistic"}
 
 
 @pytest.mark.parametrize("data", group_options("data"))
 def test_data_option_instantiates(data, tmp_path, mesh_dir, request):
     needs_sample = data not in {"synthetic", "synthetic_quickstart", "synthetic_meshes"}
     lmo_sample = request.getfixturevalue("lmo_sample") if needs_sample else None  # skips where absent
+    if data == "lmo_realistic":  # its photographs and mesh simplification: the `realistic` extra
+        for module in ("skimage", "sklearn", "fast_simplification"):
+            pytest.importorskip(module)
     if data in SYNTHETIC:
         overrides = [*QUICK, f"data={data}"]
-        if data == "synthetic_bop":
+        if data in ("synthetic_bop", "lmo_realistic"):
             overrides += [f"data.models_dir={lmo_sample / 'models'}",
                           f"data.eval_models_dir={lmo_sample / 'models_eval'}", "data.obj_ids=[1,5]"]
         if data == "synthetic_meshes":
@@ -196,7 +200,10 @@ def test_logger_and_callbacks_options_instantiate(logger, callbacks, tmp_path):
 @pytest.mark.parametrize("perturb", group_options("perturb"))
 def test_perturb_option_instantiates(perturb, tmp_path):
     with composed("train", [f"perturb@data.eval_noise={perturb}"], tmp_path) as cfg:
-        assert isinstance(instantiate(cfg.data.eval_noise), PoseNoise)
+        noise = instantiate(cfg.data.eval_noise)
+        assert isinstance(noise, NoiseMixture if perturb.endswith("mixed") else PoseNoise)
+        if perturb == "lmo_coarse":
+            assert noise == LMO_COARSE  # the config and the library's constant are one preset
 
 
 @pytest.mark.parametrize("refiner", group_options("refiner"))

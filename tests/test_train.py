@@ -64,6 +64,31 @@ def test_checkpoint_loads_weights_only_resumes_and_evaluates(tmp_path):
     assert record["refiner"] == "learned" and record["num_samples"] == 2
 
 
+def test_init_from_starts_a_new_run_from_exported_weights(tmp_path):
+    from rnnpose.checkpoint import export_weights
+    from rnnpose.refiner import Refiner
+
+    _train(tmp_path / "first")
+    weights = export_weights(tmp_path / "first" / "checkpoints" / "last.ckpt", tmp_path / "weights" / "small.ckpt")
+    exported = torch.load(weights, weights_only=True)
+    assert "optimizer_states" not in exported and "callbacks" not in exported
+    assert weights.stat().st_size < (tmp_path / "first" / "checkpoints" / "last.ckpt").stat().st_size
+    assert Refiner.from_checkpoint(weights).loop.num_cycles == 2  # a shipped file is a checkpoint to the refiner
+
+    # lr 0: the new run's weights stay those it started from; its step and optimiser start afresh
+    _train(tmp_path / "second", f"init_from={weights}", "module.optimizer.lr=0.0")
+    second = load_checkpoint(tmp_path / "second" / "checkpoints" / "last.ckpt")
+    assert second["global_step"] == 2
+    for key, value in exported["state_dict"].items():
+        assert torch.equal(second["state_dict"][key], value), key
+
+    with pytest.raises(CheckpointError, match="hidden_dim=64, this run has 32"):
+        _train(tmp_path / "third", f"init_from={weights}", "model.field.update_block.hidden_dim=32",
+               "model.field.context_encoder.out_dim=96")
+    with pytest.raises(FileNotFoundError, match="missing.ckpt"):
+        _train(tmp_path / "fourth", f"init_from={tmp_path / 'missing.ckpt'}")
+
+
 def test_auto_resume_continues_in_the_same_run_directory(tmp_path):
     _train(tmp_path)
     _train(tmp_path, "trainer.max_steps=4")  # a requeued job: same directory, no ckpt_path
@@ -151,6 +176,7 @@ def test_cli_ddp_cpu_two_processes(tmp_path):
     assert (run_dir / "metrics.json").is_file() and (run_dir / "checkpoints" / "eval_step000002.json").is_file()
 
 
+@pytest.mark.slow  # DDP and multirun each have their own faster test
 def test_cli_multirun_with_ddp_cpu(tmp_path):
     result = run_cli("rnnpose.train", ["-m", "ablation=full,no_rect", "+experiment=quickstart", *TINY,
                                        "trainer=ddp_cpu", "logger=csv", "data.train_size=8",
@@ -165,6 +191,7 @@ def test_cli_multirun_with_ddp_cpu(tmp_path):
     assert not list(tmp_path.glob("quickstart/runs/*"))  # the children ran in the jobs' directories
 
 
+@pytest.mark.slow  # two trainings through the Optuna sweeper
 def test_cli_optuna_search_two_trials(tmp_path):
     result = run_cli("rnnpose.train", ["+hparams_search=lr_loss", "+experiment=quickstart", *TINY, "logger=csv",
                                        "hydra.sweeper.n_trials=2", f"paths.log_dir={tmp_path}"], tmp_path)

@@ -52,6 +52,7 @@ from rnnpose.objects import (  # noqa: E402
 from rnnpose.objects.bop import MM_TO_M  # noqa: E402
 from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M  # noqa: E402
 from rnnpose.refiner import Refiner, RefineResult  # noqa: E402
+from rnnpose.scoring.hypotheses import best_scored, scored_rows  # noqa: E402
 
 log = logging.getLogger(__name__)
 BOP_COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
@@ -62,13 +63,17 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
                hypotheses: str = "best", batch_size: int = 8) -> dict:
     """Refine the rows of `init_poses` on the images of a BOP dataset; write the BOP CSV `output`.
 
-    `hypotheses`: `best` (the highest-score valid row per image and object) or `all` (every
-    valid row). Rejected rows are reported with their line and reason, and rows of an image that
+    `hypotheses`: `best` (the highest-score valid row per image and object), `all` (every valid
+    row) or `scored` (every valid row refined, the best-scoring pose per image and object kept;
+    needs a scorer). With a scorer the `score` column is the scorer's value of the written pose
+    in the frame. Rejected rows are reported with their line and reason, and rows of an image that
     the dataset does not have with the reason; both are left out. Returns counts: rows read,
-    rejected, not in the dataset, refined, failed.
+    rejected, not in the dataset, refined, failed (with a scorer: accepted).
     """
-    if hypotheses not in ("best", "all"):
-        raise ValueError(f"hypotheses must be 'best' or 'all', got {hypotheses!r}")
+    if hypotheses not in ("best", "all", "scored"):
+        raise ValueError(f"hypotheses must be 'best', 'all' or 'scored', got {hypotheses!r}")
+    if hypotheses == "scored" and refiner.scorer is None:
+        raise ValueError("hypotheses=scored keeps the best-scoring pose: it needs a scorer (scorer=edges)")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1 (instances refined at once), got {batch_size}")
     check_output(output, input_path=init_poses)
@@ -86,7 +91,7 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
     outside = _images_outside(folder, by_image, init_poses)
     if not by_image:
         raise ValueError(f"{init_poses}: no row to refine (read {results.rows_read}, rejected {len(results.rejected)})")
-    written, failed = [], 0
+    written, failed, accepted = [], 0, 0
     for scene_id, im_id in tqdm(sorted(by_image), desc=f"refining ({refiner.name})", unit="image"):
         rgb, K, todo = folder.read_rgb(scene_id, im_id), folder.camera(scene_id, im_id), by_image[(scene_id, im_id)]
         start = time.perf_counter()
@@ -96,19 +101,28 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
             T_gts = [_ground_truth(folder, r) for r in chunk] if refiner.uses_ground_truth else None
             refined += refiner.refine_batch([rgb] * len(chunk), [K] * len(chunk), [r.T_m2c for r in chunk],
                                             [bop_object_name(r.obj_id) for r in chunk], T_gts=T_gts)
+        scored = scored_rows(refiner.scorer, rgb, K, todo, refined)
         seconds = time.perf_counter() - start
-        for row, result in zip(todo, refined):
+        for row, result in zip(scored, refined):
             if result.failed:
                 failed += 1
                 log.warning("scene %d, image %d, object %d: refinement failed; row left out", scene_id, im_id,
                             row.obj_id)
                 continue
             written.append((row, result.T_m2c, seconds))
+        accepted += sum(bool(result.accepted) for result in refined)
+    if hypotheses == "scored":
+        written = best_scored(written)
     write_bop_csv(output, written)
     counts = {"rows_read": results.rows_read, "rejected": len(results.rejected), "not_in_dataset": outside,
               "refined": len(written), "failed": failed}
     log.info("%s: %d rows read, %d rejected, %d not in the dataset, %d refined, %d failed (left out); wrote %s",
              init_poses, counts["rows_read"], counts["rejected"], outside, counts["refined"], failed, output)
+    if refiner.scorer is not None:
+        counts["accepted"] = accepted
+        log.info("acceptance (%s scorer, margin %g): %d of %d refined poses accepted, the others kept their "
+                 "initial pose", refiner.scorer.name, refiner.scorer.margin, accepted,
+                 sum(len(todo) for todo in by_image.values()))
     return counts
 
 
@@ -222,12 +236,14 @@ def refine_single(refiner: Refiner, image: Path, camera: Path, mesh: Path, init:
     output.parent.mkdir(parents=True, exist_ok=True)
     record = {"T_m2c": result.T_m2c.tolist(), "failed": result.failed, "refiner": refiner.name,
               "R": result.T_m2c[:3, :3].reshape(-1).tolist(), "t_mm": (result.T_m2c[:3, 3] / MM_TO_M).tolist(),
-              "T_init": result.T_init.tolist(), "trajectory": result.trajectory.tolist()}
+              "T_init": result.T_init.tolist(), "trajectory": result.trajectory.tolist(),
+              "accepted": result.accepted, "score": result.score}
     output.write_text(json.dumps(record, indent=2) + "\n")
     overlay = output.with_name(f"{output.stem}_overlay.png")
     Image.fromarray(result.overlay(rgb, T_gt)).save(overlay)
-    log.info("refined pose (%s)%s written to %s; overlay %s", refiner.name, " FAILED: initial pose kept" if
-             result.failed else "", output, overlay)
+    log.info("refined pose (%s)%s%s written to %s; overlay %s", refiner.name, " FAILED: initial pose kept" if
+             result.failed else "", " (rejected by the scorer: initial pose kept)" if result.accepted is False else "",
+             output, overlay)
     return result
 
 
