@@ -28,6 +28,7 @@ import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.evaluation import evaluate_split, table  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
     build_refiner,
+    build_scorer,
     choice,
     instantiate_datamodule,
     overridden,
@@ -46,7 +47,8 @@ def results_refiner(cfg: DictConfig, device) -> tuple[Refiner, dict]:
         raise ValueError(f"results={cfg.results} scores a results file as it is; drop refiner={choice('refiner')}")
     if "init_poses" not in cfg.data:
         raise ValueError(f"results= needs a BOP dataset (data=lmo_sample or a BOP data config), not data={choice('data')}")
-    return Refiner.identity(device, name=f"results:{Path(cfg.results).name}"), {"init_poses": cfg.results}
+    refiner = Refiner.identity(device, name=f"results:{Path(cfg.results).name}", scorer=build_scorer(cfg))
+    return refiner, {"init_poses": cfg.results}
 
 
 def run(cfg: DictConfig) -> dict:

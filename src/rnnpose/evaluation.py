@@ -330,10 +330,11 @@ def compare(trained: Mapping[str, tuple[Refiner, dict]], datamodule, split: str,
 
 
 def _baseline_means(names: Iterable[str], like: Refiner, datamodule, split: str, data: str) -> dict:
-    """Mean metrics of the baselines `names` on the split (its current noise), with `like`'s loop."""
+    """Mean metrics of the baselines `names` on the split (its current noise), with `like`'s loop
+    (and its scorer, if any)."""
     means = {}
     for name in names:
-        refiner = Refiner.baseline(name, like.loop, renderer=like.renderer, device=like.device)
+        refiner = Refiner.baseline(name, like.loop, renderer=like.renderer, device=like.device, scorer=like.scorer)
         result = evaluate(refiner, split_loader(datamodule, split)(), datamodule.objects)
         means[name] = metrics_record(result.metrics, refiner=name, data=data)["mean"]
     return means
