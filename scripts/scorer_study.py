@@ -31,7 +31,7 @@ import torch
 from rnnpose.geometry import Pose
 from rnnpose.geometry.perturb import DEEPIM_TRAIN, PoseNoise, perturb_pose
 from rnnpose.metrics import pose_errors
-from rnnpose.objects import load_bop_models
+from rnnpose.objects import BopFolder
 from rnnpose.scoring import EdgeScorer
 
 REAL_LIKE = PoseNoise(3.2, (0.005, 0.005, 0.025), None)  # median 5 deg, 17 mm in depth
@@ -44,7 +44,7 @@ def default_sample() -> Path:
 
 
 def lmo_objects(sample: Path):
-    return load_bop_models(sample / "models", eval_models_dir=sample / "models_eval", num_points=2048)
+    return BopFolder(sample).objects(num_points=2048)
 
 
 def errors_in_diameters(objects, obj_index, T, T_gt) -> np.ndarray:
@@ -182,24 +182,22 @@ def view(args) -> None:
 
 def truth(args) -> None:
     import cv2
-    from PIL import Image
 
     from rnnpose.evaluation import write_image
-    from rnnpose.objects import read_bop_results, read_scene_camera, read_scene_gt
+    from rnnpose.objects import read_bop_results
     from rnnpose.objects.bop import bop_object_name
     from rnnpose.render.pyrender_backend import PyrenderRenderer
 
-    objects = lmo_objects(args.sample)
-    scene = args.sample / "test" / "000002"
-    cameras, truths = read_scene_camera(scene / "scene_camera.json"), read_scene_gt(scene / "scene_gt.json")
-    rows = read_bop_results(args.sample / args.csv).estimates
+    folder = BopFolder(args.sample)
+    objects = folder.objects(num_points=2048)
+    rows = read_bop_results(folder.file(args.csv)).estimates
     renderer, tiles = PyrenderRenderer(), []
     for index in (int(i) for i in args.instances.split(",")):
         row = rows[index]
         obj = objects.get(bop_object_name(row.obj_id))
-        T_gt = next(g.T_m2c for g in truths[row.im_id] if g.obj_id == row.obj_id)
-        frame = np.asarray(Image.open(scene / "rgb" / f"{row.im_id:06d}.png").convert("RGB")).copy()
-        K = torch.from_numpy(cameras[row.im_id]).double()
+        T_gt = next(g.T_m2c for g in folder.ground_truth(row.scene_id)[row.im_id] if g.obj_id == row.obj_id)
+        frame = folder.read_rgb(row.scene_id, row.im_id).copy()
+        K = torch.from_numpy(folder.camera(row.scene_id, row.im_id)).double()
         render = renderer.render([obj, obj], torch.from_numpy(np.stack([row.T_m2c, T_gt])).double(),
                                  K.expand(2, 3, 3), frame.shape[:2])
         for mask, colour in zip(render.mask.numpy(), ((255, 255, 255), (40, 110, 255))):
