@@ -150,14 +150,20 @@ def test_unknown_settings_fail_naming_them(tmp_path):
 
 
 @pytest.mark.slow
-def test_learned_checkpoint_is_diagnosed_beside_its_oracle(tmp_path):
+def test_learned_checkpoint_is_diagnosed_beside_its_oracle(tmp_path, monkeypatch):
+    import rnnpose.diagnose
+
     with composed("train", ["+experiment=quickstart", *TINY, "logger=csv", "evaluate=false"], tmp_path / "run") as cfg:
         train(cfg)
     ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    made = []
+    original = rnnpose.diagnose.instantiate_datamodule
+    monkeypatch.setattr(rnnpose.diagnose, "instantiate_datamodule", lambda *a, **k: made.append(original(*a, **k))
+                        or made[-1])
     with composed("diagnose", ["refiner=learned", f"ckpt_path={ckpt}", "data.test_size=2", "data.num_workers=0",
                                "data.objects.num_points=128"], tmp_path / "out") as cfg:
         runs = {traj.refiner: traj for traj in run(cfg)}
-        assert cfg.data.patch_size == 64  # the checkpoint's
+    assert [dm.patch_size for dm in made] == [64]  # the checkpoint's
     assert list(runs) == ["learned", "identity", "oracle"]
     assert runs["learned"].cycle.tolist() == runs["oracle"].cycle.tolist()  # the oracle runs the network's loop
     assert summarise(runs["oracle"])["mean"]["rot_deg"][-1] < 0.5

@@ -128,6 +128,18 @@ def test_identity_with_a_scorer_accepts_nothing(objects, duck_frame):
     assert result.accepted is False and np.array_equal(result.T_m2c, T_gt.numpy())
 
 
+def test_every_constructor_of_a_refiner_takes_the_scorer():
+    from rnnpose.refiner import BASELINES
+
+    scorer = EdgeScorer()
+    like = rnnpose.Refiner.classical(num_cycles=1, num_iterations=2).loop
+    built = [rnnpose.Refiner.classical(scorer=scorer), rnnpose.Refiner.oracle(scorer=scorer),
+             rnnpose.Refiner.identity(scorer=scorer), *(rnnpose.Refiner.baseline(name, like, scorer=scorer)
+                                                        for name in BASELINES)]
+    assert all(refiner.scorer is scorer for refiner in built)
+    assert rnnpose.Refiner.baseline("oracle", like).loop.num_iterations == 2  # the loop of `like`
+
+
 def test_a_pose_that_shows_nothing_scores_worst(objects, duck_frame):
     frame, K, T_gt = duck_frame
     scorer = EdgeScorer()
@@ -160,6 +172,9 @@ def test_scorer_option_composes(tmp_path):
             refiner = build_refiner(cfg, torch.device("cpu"))
             assert isinstance(refiner.scorer, EdgeScorer) and refiner.scorer.margin == 0.02
             assert isinstance(instantiate(cfg.scorer), EdgeScorer)
+    for refiner in ("classical", "oracle"):  # the refiner group's constructors, each with the scorer
+        with composed("evaluate", [f"refiner={refiner}", "scorer=edges"], tmp_path) as cfg:
+            assert isinstance(build_refiner(cfg, torch.device("cpu")).scorer, EdgeScorer)
 
 
 def test_bop_mode_writes_the_scorers_value_and_keeps_the_best_scored_hypothesis(lmo_sample, tmp_path):
