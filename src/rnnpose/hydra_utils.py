@@ -18,6 +18,7 @@ from typing import Any, Iterator
 
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from hydra.types import RunMode
 from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf, read_write
@@ -99,7 +100,10 @@ def build_refiner(cfg: DictConfig, device: torch.device, **patch):
         key = str(err.msg).rsplit("Missing mandatory value:", 1)[-1].split()[0]
         raise ValueError(f"refiner={choice('refiner')} needs {key}=... (mandatory, not given)") from None
     patch = {k: v for k, v in patch.items() if v is not None}
-    refiner = instantiate(node, device=device, renderer=instantiate(cfg.renderer), **patch)
+    try:
+        refiner = instantiate(node, device=device, renderer=instantiate(cfg.renderer), **patch)
+    except InstantiationException as err:  # the constructor's own error (a missing or unreadable checkpoint)
+        raise (err.__cause__ or err) from None
     refiner.scorer = build_scorer(cfg)  # not through instantiate, which would read a dataclass scorer as a config
     return refiner
 
