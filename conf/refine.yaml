@@ -24,7 +24,7 @@ output: null                       # BOP mode: the results CSV to write; single 
 hypotheses: best                   # BOP mode: best (highest score per image and object), all rows, or
                                    #   scored (all rows refined, the best-scoring pose kept; needs scorer=)
 patch_size: null                   # the observed patch around the initial pose; null: the checkpoint's
-patch_padding: null                #   (learned) or the paper's 320 px, 0.5 (oracle, classical)
+patch_padding: null                #   (learned) or the default (geometry/crops.py: oracle, classical)
 device: auto
 # single mode
 image: null                        # an RGB image

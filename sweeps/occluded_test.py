@@ -70,7 +70,7 @@ def evaluate_job(job: Job, prob: float, max_coverage: float | None, device, base
     if key not in baselines:
         baselines[key] = {}
         for name in config.get("final_baselines") or ("identity", "classical"):
-            baseline = Refiner.baseline_like(name, refiner.loop, device=device)
+            baseline = Refiner.baseline(name, refiner.loop, renderer=refiner.renderer, device=device)
             result = evaluate(baseline, datamodule.test_dataloader(), datamodule.objects)
             baselines[key][name] = metrics_record(result.metrics, refiner=name, data=record["data"])["mean"]
     record["baselines"] = baselines[key]

@@ -15,8 +15,10 @@ from omegaconf import OmegaConf
 from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
 from hydra_helpers import REPO, TINY, composed, group_options
+from rnnpose.ablation import apply_ablations
 from rnnpose.geometry.perturb import LMO_COARSE, NoiseMixture, PoseNoise
-from rnnpose.hydra_utils import instantiate_datamodule, instantiate_dict, plain
+from rnnpose.hydra_utils import build_refiner, instantiate_datamodule, instantiate_dict, plain
+from rnnpose.refiner import BASELINES
 from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO
 from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
 from rnnpose.losses import RNNPoseLoss
@@ -28,6 +30,7 @@ QUICK = ["+experiment=quickstart", *TINY]
 
 
 def _network_and_module(cfg):
+    apply_ablations(cfg)
     net = instantiate(cfg.model)
     loss = instantiate(cfg.loss)
     module = instantiate(cfg.module, _partial_=True)(net=net, loss=loss, config=plain(cfg))
@@ -50,7 +53,7 @@ def test_group_folders_hold_the_documented_options():
     assert {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"} <= set(group_options("data"))
     assert {"default", "cpu", "gpu", "ddp", "ddp_cpu"} <= set(group_options("trainer"))
     assert {"wandb", "csv"} <= set(group_options("logger"))
-    assert set(group_options("refiner")) == {"learned", "identity", "oracle", "classical"}
+    assert set(group_options("refiner")) == {"learned", *BASELINES}
 
 
 def test_defaults_are_the_paper_settings(tmp_path):
@@ -107,6 +110,7 @@ def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_pa
     if experiment.startswith("ablation_") and experiment != "ablation_study":
         with composed("train", ["+experiment=quickstart", *TINY, f"ablation={experiment.removeprefix('ablation_')}"],
                       tmp_path) as direct:
+            apply_ablations(direct)
             assert direct.model == cfg.model and direct.loss == cfg.loss
 
 
@@ -115,8 +119,29 @@ def test_experiment_composes_with_quickstart_and_instantiates(experiment, tmp_pa
                                        ["+experiment=[quickstart,ablation_no_rect]", "ablation=no_lma"]])
 def test_ablations_combine(overrides, tmp_path):
     with composed("train", overrides, tmp_path) as cfg:
+        assert set(apply_ablations(cfg)) == {"no_rect", "no_lma"}
         assert cfg.model.field.rectify is False and cfg.loss.w_ma == 0.0
         assert cfg.loss.w_corr == 0.5 and cfg.model.field.context_mode == "3d"  # nothing else switched off
+
+
+@pytest.mark.parametrize("overrides, named", [
+    (["ablation=[2d_context,no_3d_context]"], r"2d_context and no_3d_context contradict .*model\.field\.context_mode"),
+    (["ablation=no_sim_score", "loss.w_desc=1.0"], r"no_sim_score sets loss\.w_desc=0\.0, the command line sets "
+                                                   r"loss\.w_desc=1\.0"),
+    (["ablation=no_3d_context", "model.field.context_encoder.scale=0.2"], r"model\.field\.context_encoder\.scale"),
+])
+def test_contradicting_ablations_fail_naming_the_keys(overrides, named, tmp_path):
+    with composed("train", overrides, tmp_path) as cfg:
+        with pytest.raises(ValueError, match=named):
+            apply_ablations(cfg)
+
+
+def test_an_ablation_is_one_key_whatever_the_merge_order(tmp_path):
+    """no_3d_context after the small network's own update block: its context_dim is still 0."""
+    with composed("train", ["+experiment=[ablation_no_3d_context,quickstart]"], tmp_path) as cfg:
+        apply_ablations(cfg)
+        net = instantiate(cfg.model)
+    assert net.field.context_encoder is None and net.field.update_block.context_dim == 0
 
 
 SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes", "lmo_realistic"}
@@ -184,11 +209,15 @@ def test_perturb_option_instantiates(perturb, tmp_path):
 @pytest.mark.parametrize("refiner", group_options("refiner"))
 def test_evaluate_refiner_option_composes(refiner, tmp_path):
     with composed("evaluate", [f"refiner={refiner}"], tmp_path) as cfg:
-        assert cfg.refiner.name == refiner
-        if refiner in ("oracle", "classical"):
-            loop = instantiate(cfg.model)
-            assert isinstance(loop.field, {"oracle": OracleField, "classical": DISField}[refiner])
-            assert sum(p.numel() for p in loop.parameters()) == 0  # no learned parts
+        if refiner == "learned":  # needs a checkpoint (test_refiner)
+            return
+        built = build_refiner(cfg, torch.device("cpu"))
+    assert built.name == refiner and built.uses_ground_truth == (refiner == "oracle")
+    if refiner in ("oracle", "classical"):
+        assert isinstance(built.loop.field, {"oracle": OracleField, "classical": DISField}[refiner])
+        assert sum(p.numel() for p in built.loop.parameters()) == 0  # no learned parts
+    else:
+        assert built.loop is None
 
 
 def test_module_hparams_are_plain_containers(tmp_path):

@@ -128,6 +128,18 @@ def test_identity_with_a_scorer_accepts_nothing(objects, duck_frame):
     assert result.accepted is False and np.array_equal(result.T_m2c, T_gt.numpy())
 
 
+def test_every_constructor_of_a_refiner_takes_the_scorer():
+    from rnnpose.refiner import BASELINES
+
+    scorer = EdgeScorer()
+    like = rnnpose.Refiner.classical(num_cycles=1, num_iterations=2).loop
+    built = [rnnpose.Refiner.classical(scorer=scorer), rnnpose.Refiner.oracle(scorer=scorer),
+             rnnpose.Refiner.identity(scorer=scorer), *(rnnpose.Refiner.baseline(name, like, scorer=scorer)
+                                                        for name in BASELINES)]
+    assert all(refiner.scorer is scorer for refiner in built)
+    assert rnnpose.Refiner.baseline("oracle", like).loop.num_iterations == 2  # the loop of `like`
+
+
 def test_a_pose_that_shows_nothing_scores_worst(objects, duck_frame):
     frame, K, T_gt = duck_frame
     scorer = EdgeScorer()
@@ -160,14 +172,15 @@ def test_scorer_option_composes(tmp_path):
             refiner = build_refiner(cfg, torch.device("cpu"))
             assert isinstance(refiner.scorer, EdgeScorer) and refiner.scorer.margin == 0.02
             assert isinstance(instantiate(cfg.scorer), EdgeScorer)
+    for refiner in ("classical", "oracle"):  # the refiner group's constructors, each with the scorer
+        with composed("evaluate", [f"refiner={refiner}", "scorer=edges"], tmp_path) as cfg:
+            assert isinstance(build_refiner(cfg, torch.device("cpu")).scorer, EdgeScorer)
 
 
 def test_bop_mode_writes_the_scorers_value_and_keeps_the_best_scored_hypothesis(lmo_sample, tmp_path):
     """Two hypotheses of the duck in frame 3: the coarse row and a copy moved 3 cm aside with a higher
     input score. `best` keeps the moved copy (and writes its scorer value), `scored` the coarse row."""
-    from PIL import Image
-
-    from rnnpose.objects import load_bop_models, read_bop_results, read_scene_camera
+    from rnnpose.objects import BopFolder, load_bop_models, read_bop_results
     from rnnpose.refine import refine_bop, write_bop_csv
 
     coarse = next(r for r in read_bop_results(lmo_sample / "init_poses" / "coarse_lmo-test.csv").estimates
@@ -179,18 +192,18 @@ def test_bop_mode_writes_the_scorers_value_and_keeps_the_best_scored_hypothesis(
     scorer = EdgeScorer()
     refiner = rnnpose.Refiner.identity(scorer=scorer)
     refiner.use_objects(load_bop_models(lmo_sample / "models", num_points=256, obj_ids=[9]))
-    frame = np.asarray(Image.open(lmo_sample / "test" / "000002" / "rgb" / "000003.png").convert("RGB"))
-    K = read_scene_camera(lmo_sample / "test" / "000002" / "scene_camera.json")[3]
+    folder = BopFolder(lmo_sample)
+    frame, K = folder.read_rgb(2, 3), folder.camera(2, 3)
     duck = refiner.objects.get("obj_000009")
     expected = {"coarse": scorer.score(frame, K, duck, coarse.T_m2c), "moved": scorer.score(frame, K, duck, moved)}
     assert expected["coarse"] > expected["moved"] + scorer.margin
     for mode, kept in (("best", "moved"), ("scored", "coarse")):
         out = tmp_path / f"{mode}.csv"
-        counts = refine_bop(refiner, lmo_sample, "test", hypotheses, out, hypotheses=mode)
+        counts = refine_bop(refiner, folder, hypotheses, out, hypotheses=mode)
         written = read_bop_results(out).estimates
         assert len(written) == 1 and counts["accepted"] == 0  # identity: nothing to accept
         assert np.allclose(written[0].T_m2c, coarse.T_m2c if kept == "coarse" else moved, atol=1e-6)
         assert written[0].score == pytest.approx(expected[kept], abs=1e-5)
     with pytest.raises(ValueError, match="needs a scorer"):
-        refine_bop(rnnpose.Refiner.identity().use_objects(refiner.objects), lmo_sample, "test", hypotheses,
-                   tmp_path / "x.csv", hypotheses="scored")
+        refine_bop(rnnpose.Refiner.identity().use_objects(refiner.objects), folder, hypotheses, tmp_path / "x.csv",
+                   hypotheses="scored")

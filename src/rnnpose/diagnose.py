@@ -28,39 +28,36 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.diagnostics import Trajectories, collect, iteration_figure, report, write_instances  # noqa: E402
+from rnnpose.evaluation import split_loader  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
     build_refiner,
-    check_split,
     choice,
     instantiate_datamodule,
     select_device,
-    use_trained_patch,
+    trained_patch_settings,
 )
-from rnnpose.models.classical_flow import DISField  # noqa: E402
-from rnnpose.models.oracle_field import OracleField  # noqa: E402
-from rnnpose.refiner import Refiner  # noqa: E402
+from rnnpose.models.loop import RefinementLoop  # noqa: E402
+from rnnpose.refiner import BASELINES, Refiner  # noqa: E402
 
 log = logging.getLogger(__name__)
-FIELDS = {"oracle": OracleField, "classical": DISField}
 
 
-def loop_config(cfg: DictConfig) -> dict:
-    """The refinement loop's configuration: the checkpoint's for `refiner=learned`, else `cfg.model`."""
-    if cfg.refiner.name == "learned":
-        from rnnpose.checkpoint import checkpoint_config, load_checkpoint
+def beside_refiners(cfg: DictConfig, refiner: Refiner) -> list[Refiner]:
+    """The `cfg.beside` baselines (`BASELINES`) other than `refiner`, each with `refiner`'s loop
+    (the checkpoint's for a trained network; `cfg.model`'s for the identity) around its own field."""
+    names = [name for name in dict.fromkeys(cfg.beside) if name != refiner.name]
+    for name in names:
+        if name not in BASELINES:
+            raise ValueError(f"beside: unknown refiner {name!r}; choose among {', '.join(BASELINES)}")
+    like = refiner.loop if refiner.loop is not None else _loop_of(cfg.model)
+    return [Refiner.baseline(name, like, renderer=refiner.renderer, device=refiner.device) for name in names]
 
-        return dict(checkpoint_config(load_checkpoint(cfg.ckpt_path))["model"])
-    return OmegaConf.to_container(cfg.model, resolve=True)
 
-
-def beside_refiner(name: str, loop: dict, like: Refiner) -> Refiner:
-    """The `identity`, `oracle` or `classical` refiner with the loop `loop` (its field replaced)."""
-    if name == "identity":
-        return Refiner.identity()
-    if name not in FIELDS:
-        raise ValueError(f"beside: unknown refiner {name!r}; choose among identity, {', '.join(FIELDS)}")
-    make_loop = instantiate({k: v for k, v in loop.items() if k != "field"}, _partial_=True)
-    return Refiner(make_loop(field=FIELDS[name]()), renderer=like.renderer, device=like.device, name=name)
+def _loop_of(model: DictConfig) -> RefinementLoop:
+    """The loop settings of a model config, without building its field estimator (a template for
+    `with_field`)."""
+    settings = {k: v for k, v in OmegaConf.to_container(model, resolve=True).items() if k != "field"}
+    return instantiate(settings, field=None)
 
 
 def run(cfg: DictConfig) -> list[Trajectories]:
@@ -69,16 +66,12 @@ def run(cfg: DictConfig) -> list[Trajectories]:
         raise ValueError("rnnpose.diagnose refines; results= scores a results file (use rnnpose.evaluate)")
     L.seed_everything(cfg.seed, workers=True)
     device = select_device(cfg.device)
-    if cfg.refiner.name == "learned" and cfg.get("ckpt_path"):
-        use_trained_patch(cfg, cfg.data)
     refiner = build_refiner(cfg, device)
-    loop = loop_config(cfg)
-    refiners = [refiner] + [beside_refiner(name, loop, refiner) for name in dict.fromkeys(cfg.beside)
-                            if name != refiner.name]
-    datamodule = instantiate_datamodule(cfg.data)
-    check_split(datamodule, cfg.split)
+    refiners = [refiner, *beside_refiners(cfg, refiner)]
+    datamodule = instantiate_datamodule(cfg.data, **trained_patch_settings(refiner, cfg.data))
+    loader_of = split_loader(datamodule, cfg.split)
     datamodule.setup("test")
-    runs = collect(refiners, getattr(datamodule, f"{cfg.split}_dataloader")(), datamodule.objects)
+    runs = collect(refiners, loader_of(), datamodule.objects)
     output_dir = Path(cfg.paths.output_dir)
     title = f"{refiner.name} on {choice('data', 'synthetic')} ({cfg.split})"
     text = report(runs, title)

@@ -85,7 +85,7 @@ def trajectory_errors(objects: ObjectBatch, T_init: Tensor, trajectory: Tensor, 
 
 def iterations_per_cycle(out: PatchRefinement) -> list[int]:
     """How many iterations each rendering cycle of a refinement ran (none for the identity)."""
-    return [] if out.output is None else [len(cycle.iterations) for cycle in out.output.cycles]
+    return [len(cycle.iterations) for cycle in out.output.cycles]
 
 
 def collect(refiners: Sequence[Refiner], loader: Iterable[Mapping[str, Tensor]],
@@ -120,9 +120,8 @@ def _refine(refiner: Refiner, batch: Mapping[str, Tensor], objects: ObjectBatch,
             ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """One batch refined: `{objects, scene_id, im_id, failed, *ERRORS}` per sample, and the cycle of each column."""
     T_gt, B = batch["T_gt"], len(objects)
-    truth = refiner.loop is not None and refiner.loop.field.uses_ground_truth
     out = refiner.refine_patches(batch["image"], batch["K"], batch["T_init"], batch["obj_index"],
-                                 T_gt=T_gt if truth else None)
+                                 T_gt=T_gt if refiner.uses_ground_truth else None)
     counts = iterations_per_cycle(out)
     errors = trajectory_errors(objects, batch["T_init"], out.trajectory[:, :sum(counts)].cpu(), T_gt, trees)
     ids = {k: batch[k].numpy() if k in batch else np.full(B, -1) for k in ("scene_id", "im_id")}
