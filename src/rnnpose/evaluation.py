@@ -97,7 +97,7 @@ def evaluate(
     refiner.use_objects(objects)
     metric = PoseErrorMetric.from_registry(objects, sync_on_compute=world_size > 1)
     result = Evaluation(metrics={})
-    accepted = AcceptanceCount.of(refiner.scorer)
+    accepted = AcceptanceCount(refiner.scorer, sync_on_compute=world_size > 1)
     total = len(loader.dataset) if isinstance(loader, DataLoader) else None
     bar = tqdm(total=total, desc=f"evaluating ({refiner.name})", unit="instance", disable=not progress)
     for batch in loader:
@@ -121,7 +121,7 @@ def evaluate(
                     result.figures[row["object"]] = _figure(batch, batch_objects, out, b)
     bar.close()
     result.metrics = metric.compute()
-    result.acceptance = accepted.record(world_size)
+    result.acceptance = accepted.record()
     return result
 
 

@@ -3,46 +3,38 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import torch
 from torch import Tensor
+from torchmetrics.aggregation import SumMetric
 
 from .base import PoseScorer
 
 
-@dataclass
 class AcceptanceCount:
     """Accepted and scored instances of an evaluation (instances with an initial pose), for a
-    refiner with `scorer`; `record` is None for a refiner without one."""
+    refiner with `scorer`; `record` is None for a refiner without one. The counts are torchmetrics
+    sums, synchronised across ranks like the evaluation's pose-error metric."""
 
-    scorer: PoseScorer | None
-    instances: int = 0
-    accepted: int = 0
-
-    @classmethod
-    def of(cls, scorer: PoseScorer | None) -> "AcceptanceCount":
-        return cls(scorer)
+    def __init__(self, scorer: PoseScorer | None, sync_on_compute: bool = False) -> None:
+        self.scorer = scorer
+        self.instances = SumMetric(sync_on_compute=sync_on_compute)
+        self.accepted = SumMetric(sync_on_compute=sync_on_compute)
+        for count in (self.instances, self.accepted):
+            count.update(0)  # an evaluation of no instance reports zeros
 
     def update(self, out, has_init: Tensor) -> None:
         """`out`: a `PatchRefinement`; `has_init B` bool: instances the initial estimator found."""
         if self.scorer is None or out.accepted is None:
             return
         has_init = has_init.bool().cpu()
-        self.instances += int(has_init.sum())
-        self.accepted += int((out.accepted.cpu() & has_init).sum())
+        self.instances.update(has_init.sum())
+        self.accepted.update((out.accepted.cpu() & has_init).sum())
 
-    def record(self, world_size: int = 1) -> dict | None:
+    def record(self) -> dict | None:
         """`{"scorer", "margin", "instances", "accepted", "rejected", "accepted_percent"}` summed
         over the ranks of a distributed evaluation (all ranks call it), None without a scorer."""
         if self.scorer is None:
             return None
-        counts = torch.tensor([self.instances, self.accepted], dtype=torch.long)
-        if world_size > 1:
-            nccl = torch.distributed.get_backend() == "nccl"  # NCCL reduces CUDA tensors only
-            counts = counts.cuda() if nccl else counts
-            torch.distributed.all_reduce(counts)
-        instances, accepted = (int(v) for v in counts)
+        instances, accepted = int(self.instances.compute()), int(self.accepted.compute())
         return {"scorer": self.scorer.name, "margin": float(self.scorer.margin), "instances": instances,
                 "accepted": accepted, "rejected": instances - accepted,
                 "accepted_percent": 100.0 * accepted / instances if instances else None}
