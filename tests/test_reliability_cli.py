@@ -48,6 +48,7 @@ def _running(pid: int) -> bool:
     return state not in ("Z", "X")  # an exited child not yet reaped is not running
 
 
+@pytest.mark.slow  # resuming after a crash is also tested in-process (test_reliability.py, test_train.py)
 def test_cli_kill_9_then_the_same_command_resumes(tmp_path):
     run_dir = tmp_path / "run"
     args = ["+experiment=quickstart", *TINY, "trainer.max_steps=8", "callbacks.model_checkpoint.every_n_train_steps=3",

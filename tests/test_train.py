@@ -143,6 +143,7 @@ def test_module_keeps_no_graph_between_steps(tmp_path):
 # --- the command line ---------------------------------------------------------------------
 
 
+@pytest.mark.slow  # the multirun below prints the same table for each of its jobs
 def test_cli_quickstart_prints_the_table(tmp_path):
     result = run_cli("rnnpose.train", ["+experiment=quickstart", *TINY, f"paths.log_dir={tmp_path}"], tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
@@ -161,8 +162,11 @@ def test_cli_multirun_two_jobs(tmp_path):
     result = run_cli("rnnpose.train", ["-m", "ablation=full,no_rect", "+experiment=quickstart", *TINY, "logger=csv",
                                        f"paths.log_dir={tmp_path}"], tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
+    output = result.stdout + result.stderr
+    assert output.count("evaluation of the last weights (step 2) on the test split") == 2 and "add_s_0.1d" in output
     jobs = sorted(tmp_path.glob("quickstart/multiruns/*/*/metrics.json"))
     assert [p.parent.name for p in jobs] == ["0", "1"]
+    assert {json.loads(p.read_text())["refiner"] for p in jobs} == {"learned"}
 
 
 def test_cli_ddp_cpu_two_processes(tmp_path):
