@@ -1,4 +1,4 @@
-"""Synthetic training samples rendered on the fly (the sample keys of the README).
+"""Synthetic training samples rendered on the fly (the sample keys of docs/architecture.md).
 
 Each sample places one object of the registry at a random ground-truth pose in a virtual
 LINEMOD-like camera, disturbs that pose into `T_init`, and renders the observed patch
@@ -80,7 +80,7 @@ class SampleError(RuntimeError):
 
 
 class SyntheticPoseDataset(Dataset):
-    """On-the-fly samples of `objects` with the sample keys of the README.
+    """On-the-fly samples of `objects` with the sample keys of docs/architecture.md.
 
     Args:
         objects: the object registry.

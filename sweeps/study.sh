@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The learning study of rnnpose_small on a CPU: variants of the quickstart recipe, each for the
-# quickstart's budget (12 minutes of training, trainer.max_time) with the same seeds, one after
+# The learning study of rnnpose_small on a CPU (docs/learning_study.md): variants of the quickstart
+# recipe, each for the budget the study used (12 minutes of training, trainer.max_time; the held-out
+# set every 1.5 minutes: the quickstart is budgeted by steps now) with the same seeds, one after
 # the other with nothing else on the machine. Each run directory (logs/study/<variant>_s<seed>)
 # holds metrics.json (test set, training noise), metrics_paper_robust.json, curves.png.
 #   bash sweeps/study.sh                 every variant, seed 0
@@ -12,6 +13,8 @@ cd "$(dirname "$0")/.."
 export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-ACTIVE}  # every run alike (the entry points pick it from the load otherwise)
 OUT=${OUT:-logs/study}
 SEEDS=${SEEDS:-0}
+# The study's budget: 12 minutes of training, whatever the steps; the held-out evaluation by the clock.
+BUDGET="trainer.max_steps=2000 trainer.max_time=00:00:12:00 callbacks.evaluation.every_n_train_steps=null callbacks.evaluation.every_n_minutes=1.5"
 mkdir -p "$OUT"
 
 SEVEN="data.objects.names=null"  # the seven built-in objects (the quickstart before the study)
@@ -39,7 +42,7 @@ for name in "${names[@]}"; do
     echo "== $name seed $seed: ${VARIANT[$name]}"
     # shellcheck disable=SC2086
     python -m rnnpose.train +experiment=quickstart seed="$seed" data.seed="$seed" logger=csv \
-      hydra.run.dir="$dir" ${VARIANT[$name]} > "$dir.log" 2>&1 || { echo "failed: see $dir.log"; exit 1; }
+      hydra.run.dir="$dir" $BUDGET ${VARIANT[$name]} > "$dir.log" 2>&1 || { echo "failed: see $dir.log"; exit 1; }
     tail -n 12 "$dir.log"
   done
 done

@@ -1,6 +1,6 @@
 """The learning study's table: one row per run directory of `sweeps/study.sh`.
 
-    python sweeps/study_table.py logs/study            # markdown, to paste into the README
+    python sweeps/study_table.py logs/study            # markdown, to paste into docs/learning_study.md
 
 Reads each run's metrics.json (the test set under the training noise, deepim_train, with the
 weights the held-out set chose), metrics_paper_robust.json (the same objects under the paper's

@@ -1,4 +1,4 @@
-# On-the-fly synthetic samples of the built-in objects (the sample keys of the README).
+# On-the-fly synthetic samples of the built-in objects (the sample keys of docs/architecture.md).
 # Initial-pose noise comes from the perturb group: perturb@data.train_noise (default
 # deepim_train) and perturb@data.eval_noise (default paper_robust).
 _target_: rnnpose.data_modules.synthetic_datamodule.SyntheticDataModule

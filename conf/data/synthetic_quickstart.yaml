@@ -6,7 +6,7 @@ defaults:
   - _self_
 
 objects:
-  names: [duck]                    # one object learns fastest per CPU-minute (README: the learning study)
+  names: [duck]                    # one object learns fastest per CPU-minute (docs/learning_study.md)
 train_size: 400
 val_size: 64
 test_size: 140

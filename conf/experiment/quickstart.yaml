@@ -1,10 +1,10 @@
 # @package _global_
 # python -m rnnpose.train +experiment=quickstart
 # The small network on synthetic renders of one built-in object, the duck (the learning study in
-# the README: of the variants tried, one object learns fastest per CPU-minute; all seven objects
+# docs/learning_study.md: of the variants tried, one object learns fastest per CPU-minute; all seven objects
 # with data.objects.names=null), sized for 2 CPU cores: 400 training steps, budgeted by steps so
 # that the result does not depend on the machine (a slower or busier one takes longer); a held-out
-# set of 64 samples is evaluated every 100 steps (curves.png); then the test set (140 samples) is
+# set of 64 samples is evaluated every 80 steps (curves.png); then the test set (140 samples) is
 # evaluated under the training noise the network learns (deepim_train) and under the paper's
 # robustness noise, beside the identity and classical refiners.
 defaults:

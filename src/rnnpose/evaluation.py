@@ -82,7 +82,7 @@ def evaluate(
     figures: int = 0,
     progress: bool = False,
 ) -> Evaluation:
-    """Refine every batch of `loader` (the README's sample keys) and measure the estimates.
+    """Refine every batch of `loader` (the sample keys of docs/architecture.md) and measure the estimates.
 
     With `world_size > 1` (inside an initialised process group) rank r refines every
     world_size-th sample (`shard`) and the metrics are gathered over all ranks, which must all

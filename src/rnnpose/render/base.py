@@ -1,6 +1,6 @@
 """Renderer protocol, its output, and the lighting model shared by all backends.
 
-Camera conventions (those of the README): OpenCV camera frame (x right, y down, z forward), metres,
+Camera conventions (those of the README and docs/architecture.md): OpenCV camera frame (x right, y down, z forward), metres,
 pixel centre of the top-left pixel at (0, 0), `T_m2c` maps model points into the camera frame.
 """
 
