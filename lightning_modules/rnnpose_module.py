@@ -27,7 +27,7 @@ from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
-from .schedules import BudgetSchedule
+from .schedules import BudgetSchedule, StretchableSchedule
 
 
 class RNNPoseModule(L.LightningModule):
@@ -38,7 +38,9 @@ class RNNPoseModule(L.LightningModule):
         loss: the training objective (its weights switch terms off for the ablations).
         optimizer: a partial optimiser, called with the parameters (paper: Adam, lr 1e-4).
         scheduler: a partial LR scheduler, called with the optimiser and stepped every step; a
-            `CosineAnnealingLR` without `T_max` anneals over all training steps.
+            `CosineAnnealingLR` without `T_max` anneals over all training steps. A cosine or a
+            `LambdaLR` (`BudgetSchedule`) runs as a `StretchableSchedule`: resumed with more steps,
+            its remaining part is stretched to the new end.
         renderer: the reference renderer; default: a `PyrenderRenderer` made on first use.
         objects: the object registry; default: the DataModule's `objects`, read in `setup`.
         config: the composed run configuration as a plain dict, saved as a hyperparameter so
@@ -125,9 +127,12 @@ class RNNPoseModule(L.LightningModule):
         kwargs = {}
         factory = self.scheduler_factory
         target = factory.func if isinstance(factory, functools.partial) else factory
+        end = max(1, int(self.trainer.estimated_stepping_batches))
         if target is torch.optim.lr_scheduler.CosineAnnealingLR and "T_max" not in getattr(factory, "keywords", {}):
-            kwargs["T_max"] = max(1, int(self.trainer.estimated_stepping_batches))
+            kwargs["T_max"] = end
         if target is BudgetSchedule:  # laid out over the trainer's step and time budgets
             kwargs["trainer"] = self.trainer
         scheduler = factory(optimizer, **kwargs)
+        if isinstance(scheduler, (torch.optim.lr_scheduler.CosineAnnealingLR, torch.optim.lr_scheduler.LambdaLR)):
+            scheduler = StretchableSchedule(scheduler, end)  # a resume with a larger max_steps stretches its rest
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

@@ -4,6 +4,11 @@ A run ends at `trainer.max_steps` or at `trainer.max_time`, whichever comes firs
 out over `max_steps` alone never anneals in a run that the clock stops early (the quickstart's
 2000-step cosine used to end near its peak). `budget_progress` is the fraction of the budget
 spent, the larger of the two fractions, so the schedule reaches its end whichever budget binds.
+
+`StretchableSchedule` drives a schedule by the fraction of the training done, so that a run
+resumed with a larger `trainer.max_steps` goes on from the learning rate it had and stretches what
+is left of its schedule to the new end (instead of Lightning's restored cosine, whose `T_max`
+stays the old one and whose LR climbs back up after the old last step).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ from collections.abc import Callable
 
 import torch
 from lightning.pytorch.callbacks import Timer
-from torch.optim.lr_scheduler import LambdaLR
+from torch.optim.lr_scheduler import CosineAnnealingLR, LambdaLR, LRScheduler
 
 
 def budget_progress(trainer) -> Callable[[int], float]:
@@ -56,3 +61,66 @@ class BudgetSchedule(LambdaLR):
         progress = budget_progress(trainer)
         self.warmup, self.final = warmup, final
         super().__init__(optimizer, lambda step: warmup_cosine(progress(step), warmup, final))
+
+
+class StretchableSchedule(LRScheduler):
+    """`schedule`, laid out over the `end` steps of the training, as a function of the fraction
+    of the training done, `progress(step)` (stepped every step).
+
+    The fraction is `step / end` in a run that keeps its length. A run resumed at step `s0` with
+    another end `E` (a larger `trainer.max_steps`) goes on from the fraction `p0` it had reached:
+    `progress(s) = p0 + (s - s0) (1 - p0) / (E - s0)`, so the learning rate continues from its
+    value at `s0` and reaches the schedule's final value at `E`. A run that had reached its end
+    (the LR at its final value, often 0) goes on from `p0 = s0 / E` instead: the LR a run laid out
+    over `E` steps has at `s0`, annealed to the final value at `E`. Past its end the schedule stays
+    at its final value. The stretch is part of the state (`segment`), so a later resume with the
+    same end repeats it exactly.
+
+    Args:
+        schedule: a `CosineAnnealingLR` (its `eta_min`; `T_max` is replaced by the progress) or a
+            `LambdaLR` such as `BudgetSchedule` (its factor at `progress * end`).
+        end: the step at which the schedule ends (`trainer.estimated_stepping_batches`).
+    """
+
+    def __init__(self, schedule: CosineAnnealingLR | LambdaLR, end: int) -> None:
+        if not isinstance(schedule, (CosineAnnealingLR, LambdaLR)):
+            raise TypeError(f"cannot stretch a {type(schedule).__name__}: a CosineAnnealingLR or a LambdaLR")
+        self.schedule, self.end = schedule, max(int(end), 1)
+        self.segment = (0, 0.0, self.end)  # (first step, progress there, step where it reaches 1)
+        super().__init__(schedule.optimizer)
+
+    def progress(self, step: int) -> float:
+        start, at_start, end = self.segment
+        return min(at_start + max(step - start, 0) * (1.0 - at_start) / max(end - start, 1), 1.0)
+
+    def get_lr(self) -> list[float]:
+        p = self.progress(self.last_epoch)
+        if isinstance(self.schedule, CosineAnnealingLR):
+            eta = self.schedule.eta_min
+            return [eta + (base - eta) * 0.5 * (1.0 + math.cos(math.pi * p)) for base in self.base_lrs]
+        return [base * factor(p * self.end) for base, factor in zip(self.base_lrs, self.schedule.lr_lambdas)]
+
+    def state_dict(self) -> dict:
+        state = {key: value for key, value in self.__dict__.items() if key not in ("optimizer", "schedule")}
+        state["schedule"] = self.schedule.state_dict()
+        return state
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        state = dict(state_dict)
+        if "segment" not in state:  # saved by the schedule alone: it ran over its own length
+            self.schedule.load_state_dict(state)
+            old_end = getattr(self.schedule, "T_max", self.end)
+            self.last_epoch, self.segment = int(state["last_epoch"]), (0, 0.0, int(old_end))
+        else:
+            self.schedule.load_state_dict(state.pop("schedule"))
+            end = self.end
+            self.__dict__.update(state)
+            self.end, self.segment = end, tuple(self.segment)
+        if self.segment[2] != self.end:  # resumed with another length: stretch what is left
+            reached = self.progress(self.last_epoch)
+            if reached >= 1.0:  # the schedule had ended: go on along the new length's curve
+                reached = min(self.last_epoch / self.end, 1.0)
+            self.segment = (self.last_epoch, reached, self.end)
+            self._last_lr = self.get_lr()  # the optimiser (restored first) takes this step's LR
+            for group, lr in zip(self.optimizer.param_groups, self._last_lr):
+                group["lr"] = lr
