@@ -3,7 +3,9 @@ few minutes (or steps) and on SIGTERM / Ctrl-C, and a CSV log that a resumed run
 
 - `AtomicCheckpointIO` (the Trainer's `plugins`): every checkpoint the Trainer writes (last.ckpt,
   best.ckpt, Lightning's hpc_ckpt) goes to a temporary file in the same folder, is fsynced and
-  renamed over the old one, so a kill during a save leaves the previous file whole.
+  renamed over the old one, so a kill during a save leaves the previous file whole; a failed write
+  (a full disk) is a `CheckpointWriteError` naming the file and the cause. The hidden partial file
+  of a process killed while writing is removed when the run starts again (`remove_stale_partials`).
 - `LastCheckpoint` (`callbacks.model_checkpoint`): `last.ckpt` every `every_n_train_steps` steps
   or `every_n_minutes` (a `Period`), when training ends, and when the process gets SIGTERM (SLURM
   pre-emption, `kill`) or SIGINT (Ctrl-C): at the end of the step the ranks all-reduce the flag,
@@ -15,11 +17,12 @@ few minutes (or steps) and on SIGTERM / Ctrl-C, and a CSV log that a resumed run
 from __future__ import annotations
 
 import csv
+import errno
 import logging
 import os
 import signal
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import lightning as L
 import torch
@@ -34,6 +37,7 @@ from .period import Period
 log = logging.getLogger(__name__)
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+PARTIAL_SUFFIX = ".partial"  # `.<file name>.<pid>.partial`: a checkpoint being written
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -50,21 +54,73 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             return super().save_checkpoint(checkpoint, path, storage_options)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+        partial = path.with_name(f".{path.name}.{os.getpid()}{PARTIAL_SUFFIX}")
         try:
             with open(partial, "wb") as file:
                 torch.save(checkpoint, file)
                 file.flush()
                 os.fsync(file.fileno())
             os.replace(partial, path)
-        except BaseException:
+        except BaseException as err:
             partial.unlink(missing_ok=True)
+            cause = _os_error(err)
+            if cause is not None:
+                raise CheckpointWriteError(path, cause) from err
             raise
         folder = os.open(path.parent, os.O_RDONLY)
         try:
             os.fsync(folder)  # the rename itself reaches the disk
         finally:
             os.close(folder)
+
+
+class CheckpointWriteError(OSError):
+    """A checkpoint that could not be written (`errno` of the cause, e.g. ENOSPC); the file it
+    would have replaced is kept as it was."""
+
+    def __init__(self, path: Path, cause: OSError) -> None:
+        super().__init__(cause.errno, cause.strerror, str(path))
+        name = errno.errorcode.get(cause.errno, "") if cause.errno else ""
+        detail = f"{cause.strerror or cause} ({name})" if name else str(cause.strerror or cause)
+        free = _free_space(path.parent)
+        kept = f"the previous {path.name} is kept" if path.is_file() else f"no earlier {path.name} existed"
+        self.message = (f"cannot save the checkpoint {path}: {detail}{free}; {kept}. Free space there (or fix the "
+                        "cause) and run the same command again to resume from the last checkpoint saved")
+
+    def __str__(self) -> str:
+        return self.message
+
+
+def _os_error(err: BaseException) -> OSError | None:
+    """The OSError behind `err` (torch reports a failed write as "unexpected pos ..." and keeps the
+    file's own error as the context), or None."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, OSError) and err.errno:
+            return err
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return None
+
+
+def _free_space(folder: Path) -> str:
+    try:
+        stat = os.statvfs(folder)
+    except OSError:
+        return ""
+    return f", {stat.f_bavail * stat.f_frsize / 2**20:.1f} MiB free in {folder}"
+
+
+def remove_stale_partials(folder: str | Path, alive: Callable[[int], bool]) -> list[Path]:
+    """Remove the hidden `.<name>.<pid>.partial` files that `AtomicCheckpointIO` left in `folder`
+    when a process died while writing, those whose pid is not `alive` (on this host). Returns them."""
+    removed = []
+    for partial in Path(folder).glob(f".*{PARTIAL_SUFFIX}"):
+        pid = partial.name[: -len(PARTIAL_SUFFIX)].rsplit(".", 1)[-1]
+        if pid.isdigit() and not alive(int(pid)):
+            partial.unlink(missing_ok=True)
+            removed.append(partial)
+    return removed
 
 
 class TrainingInterrupted(Exception):
