@@ -34,7 +34,7 @@ task_name: train
 tags: []
 seed: 0                            # global seed, and with step and rank the loss's sampling (data: data.seed)
 ckpt_path: null                    # resume from this checkpoint (or "last": <run dir>/checkpoints/last.ckpt)
-init_from: null                    # a checkpoint or weights file whose network weights start a new run (fine-tuning; optimiser, schedule and step afresh; ignored when resuming)
+init_from: null                    # a checkpoint or weights file whose network weights start a new run (fine-tuning; optimiser, schedule and step afresh); a resume keeps the run's
 auto_resume: true                  # a run directory with a checkpoint resumes from its newest (restart, SLURM requeue)
 evaluate: true                     # evaluate on the test split at the end: table + metrics.json
 eval_split: test
@@ -43,3 +43,18 @@ device: auto                       # device of the final evaluation
 num_figures: 8                     # overlays/<object>.png of the final evaluation
 final_baselines: [identity, classical]   # evaluated on the same test set, beside the trained network
 test_noises: {}                    # the test set again under these initial-pose noises (metrics_<name>.json)
+
+# One training per run folder, checked before anything is written there (rnnpose.run_folder): the
+# folder must be writable and not held by another training (run.lock), and a resume must train the
+# same run (rnnpose.resume). .hydra/ is written by the guard after its checks, not by Hydra itself;
+# Hydra's log file is opened at its first line, so that a refused command does not open it.
+hydra:
+  output_subdir: null
+  callbacks:
+    run_folder:
+      _target_: rnnpose.run_folder.RunFolderGuard
+      output_subdir: .hydra
+  job_logging:
+    handlers:
+      file:
+        delay: true

@@ -271,9 +271,10 @@ def test_resume_with_another_network_names_the_difference(trained, tmp_path):
     with pytest.raises(CheckpointError) as error:
         _train(run_dir, "trainer.max_steps=4", "model.field.update_block.hidden_dim=128")
     message = str(error.value)
-    assert message.startswith(f"checkpoint {run_dir / 'checkpoints' / 'last.ckpt'} was trained with ")
-    assert "model.field.update_block.hidden_dim=64, this run has 128" in message
-    assert "\n" not in message and "size mismatch" not in message
+    assert message.startswith(f"cannot resume the run in {run_dir} (checkpoints/last.ckpt, step 2) with this "
+                              "command's settings; they differ from the run's:\n")
+    assert "\n  model.field.update_block.hidden_dim: 64 (the run) -> 128 (this command)\n" in message
+    assert "start a new run in another folder (hydra.run.dir=NEW_DIR)" in message and "size mismatch" not in message
 
 
 def test_checkpoint_without_a_config_names_the_mismatch(trained, tmp_path):

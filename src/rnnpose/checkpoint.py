@@ -47,6 +47,18 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return checkpoint
 
 
+def load_settings(path: str | Path) -> dict[str, Any]:
+    """The run configuration (`hyper_parameters`) and `global_step` of the checkpoint at `path`,
+    read without loading its tensors (memory-mapped); errors as `load_checkpoint`."""
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except Exception:
+        return load_checkpoint(path)  # names the file and what is wrong with it
+    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), dict):
+        raise CheckpointError(f"{path} is not a Lightning checkpoint (it has no state_dict)")
+    return {key: checkpoint[key] for key in ("hyper_parameters", "global_step") if key in checkpoint}
+
+
 def checkpoint_config(checkpoint: dict[str, Any]) -> dict[str, Any] | None:
     """The composed run configuration saved with the checkpoint (a plain dict), or None."""
     config = checkpoint.get("hyper_parameters", {}).get("config")

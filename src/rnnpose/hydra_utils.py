@@ -156,7 +156,7 @@ def finished_record(cfg: DictConfig, output_dir: str | Path) -> dict | None:
     (metrics.json holds the `final_baselines`, every `test_noises` record is written: metrics.json
     is written last) and its training reached `trainer.max_steps` (any step where there is no step
     limit). The same command again (a rerun multirun) then returns the record without training; a
-    larger `trainer.max_steps` resumes the run instead.
+    larger `trainer.max_steps` resumes the run instead (where `rnnpose.resume.check_resume` lets it).
     """
     if not cfg.get("auto_resume", False) or cfg.get("ckpt_path") or not cfg.get("evaluate", True):
         return None

@@ -29,7 +29,7 @@ from omegaconf import DictConfig  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.ablation import apply_ablations  # noqa: E402
-from rnnpose.checkpoint import check_resumable, init_weights_from, load_checkpoint  # noqa: E402
+from rnnpose.checkpoint import check_resumable, init_weights_from, load_checkpoint, load_settings  # noqa: E402
 from rnnpose.evaluation import compare, split_loader  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
     check_training_length,
@@ -46,6 +46,8 @@ from rnnpose.hydra_utils import (  # noqa: E402
 )
 from rnnpose.lightning_modules.checkpointing import TrainingInterrupted  # noqa: E402
 from rnnpose.refiner import Refiner  # noqa: E402
+from rnnpose.resume import check_resume  # noqa: E402
+from rnnpose.run_folder import hold  # noqa: E402
 
 log = logging.getLogger(__name__)
 # The held-out split is the EvaluationCallback's (the one evaluation path); Lightning's own val loop is off.
@@ -55,9 +57,11 @@ warnings.filterwarnings("ignore", message="You passed in a `val_dataloader` but 
 def train(cfg: DictConfig) -> dict | None:
     """Fit the module of `cfg`, then (rank 0) evaluate on `cfg.eval_split` and write metrics.json.
 
+    The run directory is held for this process (`rnnpose.run_folder.hold`: one training per folder).
     A run directory that holds a checkpoint (`auto_resume`), or `ckpt_path`, resumes: weights,
-    optimiser, scheduler, step, callback states and the loggers' runs; one whose run is finished
-    (`finished_record`) returns its result without training again. Otherwise `init_from` (a
+    optimiser, scheduler, step, callback states and the loggers' runs, with settings that train the
+    same run (`rnnpose.resume.check_resume`); one whose run is finished (`finished_record`) returns
+    its result without training again. Otherwise `init_from` (a
     checkpoint or an exported weights file) gives the network its first weights. Returns the metrics.json
     record, or None on other ranks or with `evaluate=false`. Raises `TrainingInterrupted` after
     saving the checkpoint when SIGTERM or SIGINT stopped the training.
@@ -65,12 +69,24 @@ def train(cfg: DictConfig) -> dict | None:
     apply_ablations(cfg)
     L.seed_everything(cfg.seed, workers=True)
     output_dir = Path(cfg.paths.output_dir)
+    lock = hold(output_dir)  # None where the command line's RunFolderGuard holds it, and on DDP ranks
+    try:
+        return _train(cfg, output_dir)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _train(cfg: DictConfig, output_dir: Path) -> dict | None:
+    ckpt_path = resume_path(cfg.get("ckpt_path"), output_dir, cfg.get("auto_resume", False))
+    if ckpt_path is not None:  # the same run, or an error naming what differs
+        for key, old, new in check_resume(load_settings(ckpt_path), ckpt_path, plain(cfg), output_dir):
+            log.info("resuming with %s=%s (the run had %s)", key, new, old)
     if (finished := finished_record(cfg, output_dir)) is not None:
         log.info("%s holds a finished run (metrics.json): its result, without training again", output_dir)
         return finished
     if cfg.evaluate:
         select_device(cfg.device)  # fail now, not after the training
-    ckpt_path = resume_path(cfg.get("ckpt_path"), output_dir, cfg.get("auto_resume", False))
     checkpoint = load_checkpoint(ckpt_path) if ckpt_path is not None else None  # a bad file fails here, naming it
     datamodule = instantiate_datamodule(cfg.data)
     if cfg.evaluate:
