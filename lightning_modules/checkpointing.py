@@ -65,7 +65,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             partial.unlink(missing_ok=True)
             cause = _os_error(err)
             if cause is not None:
-                raise CheckpointWriteError(path, cause) from err
+                raise CheckpointWriteError(path, cause) from None  # the message names the cause
             raise
         folder = os.open(path.parent, os.O_RDONLY)
         try:
