@@ -8,6 +8,7 @@ import csv
 import errno
 import hashlib
 import json
+import logging
 import math
 import os
 import shutil
@@ -40,9 +41,17 @@ def _cli(run_dir: Path, *overrides: str, multirun: bool = False) -> None:
     (Hydra's callbacks included); a refusal is a SystemExit."""
     folder = f"hydra.sweep.dir={run_dir}" if multirun else f"hydra.run.dir={run_dir}"
     argv = ["rnnpose.train", *(["-m"] if multirun else []), *FAST, folder, *overrides]
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
     GlobalHydra.instance().clear()
-    with mock.patch.object(sys, "argv", argv):
-        main()
+    try:
+        with mock.patch.object(sys, "argv", argv):
+            main()
+    finally:  # Hydra configured this process's logging for the job: leave it as the other tests had it
+        for handler in set(root.handlers) - set(handlers):
+            handler.close()
+        root.handlers[:], root.level = handlers, level
+        GlobalHydra.instance().clear()
 
 
 def _refused(run_dir: Path, *overrides: str, multirun: bool = False) -> str:
@@ -143,6 +152,8 @@ def test_allowed_and_refused_differences(finished):
         check_resume(checkpoint, path, changed(init_from="/weights.ckpt"), finished)
     with pytest.raises(ResumeError, match=r"accumulate_grad_batches: \(not set\) \(the run\) -> 2"):
         check_resume(checkpoint, path, changed(trainer__accumulate_grad_batches=2), finished)
+    with pytest.raises(ResumeError, match=rf"cannot resume the run of {path} \(step 1\) in /elsewhere with"):
+        check_resume(checkpoint, path, changed(seed=1), "/elsewhere")  # ckpt_path=<another run's checkpoint>
 
 
 def _cosine_lrs(steps: int, end: int, resumed_at: int | None = None, new_end: int | None = None) -> list[float]:
