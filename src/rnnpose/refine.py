@@ -50,6 +50,7 @@ from rnnpose.objects import (  # noqa: E402
     read_bop_results,
 )
 from rnnpose.objects.bop import MM_TO_M  # noqa: E402
+from rnnpose.objects.files import read_json  # noqa: E402
 from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M  # noqa: E402
 from rnnpose.refiner import Refiner, RefineResult  # noqa: E402
 from rnnpose.scoring.hypotheses import best_scored, scored_rows  # noqa: E402
@@ -184,7 +185,12 @@ def _ground_truth(folder: BopFolder, row: BopEstimate) -> np.ndarray:
 def read_camera(path: Path) -> tuple[np.ndarray, tuple[int, int] | None]:
     """K (3 x 3) from a BOP `camera.json` (`fx, fy, cx, cy`) or a `scene_camera.json` entry (`cam_K`),
     and the image size (width, height) where the file gives it."""
-    data = json.loads(Path(path).read_text())
+    data = read_json(path, "camera file")
+    if isinstance(data, dict) and "cam_K" not in data and data and all(k.isdigit() for k in data):
+        raise ValueError(f"{path}: a whole scene_camera.json ({len(data)} images); give camera= one entry of it, "
+                         "{\"cam_K\": [...]}, in a file of its own (or a BOP camera.json)")
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: not a BOP camera file (a JSON object with fx, fy, cx, cy or cam_K)")
     size = (int(data["width"]), int(data["height"])) if "width" in data and "height" in data else None
     if "cam_K" in data:
         return np.asarray(data["cam_K"], dtype=np.float64).reshape(3, 3), size
@@ -205,7 +211,7 @@ def read_init_pose(path: Path) -> np.ndarray:
             raise ValueError(f"{path}: a single-mode initial pose needs exactly one valid row, "
                              f"found {len(results.estimates)} ({len(results.rejected)} rejected)")
         return results.estimates[0].T_m2c
-    data = json.loads(path.read_text())
+    data = read_json(path, "initial pose file")
     if isinstance(data, dict) and ("cam_R_m2c" in data or "R" in data):
         R, t = data.get("cam_R_m2c", data.get("R")), data.get("cam_t_m2c", data.get("t"))
         return pose_from_bop(np.asarray(R, dtype=np.float64).reshape(-1), np.asarray(t, dtype=np.float64).reshape(-1))

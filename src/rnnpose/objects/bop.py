@@ -7,12 +7,12 @@ the BOP toolkit, see `rnnpose.objects.symmetry`).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
+from rnnpose.objects.files import read_json
 from rnnpose.objects.io import Units, load_mesh
 from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
 from rnnpose.objects.registry import ObjectRegistry
@@ -41,10 +41,9 @@ def read_models_info(models_dir: str | Path) -> dict[int, dict]:
         raise FileNotFoundError(f"BOP models folder not found: {models_dir}")
     if not path.is_file():
         raise FileNotFoundError(f"BOP models folder {models_dir} has no models_info.json")
-    try:
-        info = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from err
+    info = read_json(path, "BOP models_info.json")
+    if not isinstance(info, dict):
+        raise ValueError(f"{path}: expected an object of object ids, got a JSON {type(info).__name__}")
     return {int(k): v for k, v in info.items()}
 
 

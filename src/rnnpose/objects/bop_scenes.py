@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import logging
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from rnnpose.objects.bop import MM_TO_M
+from rnnpose.objects.files import USER_TEXT_ENCODING, read_json
 from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M
 
 ImageObjectKey = tuple[int, int, int]  # (scene_id, im_id, obj_id)
@@ -71,19 +71,9 @@ def pose_from_bop(R: Iterable[float], t_mm: Iterable[float]) -> np.ndarray:
     return T
 
 
-def _read_json(path: str | Path, what: str):
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{what} not found: {path}")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from err
-
-
 def read_scene_gt(path: str | Path) -> dict[int, list[GtInstance]]:
     """Ground-truth poses of one scene keyed by image id, in file order per image."""
-    data = _read_json(path, "BOP scene_gt.json")
+    data = read_json(path, "BOP scene_gt.json")
     return {
         int(im_id): [GtInstance(int(g["obj_id"]), pose_from_bop(g["cam_R_m2c"], g["cam_t_m2c"])) for g in gts]
         for im_id, gts in data.items()
@@ -92,13 +82,13 @@ def read_scene_gt(path: str | Path) -> dict[int, list[GtInstance]]:
 
 def read_scene_camera(path: str | Path) -> dict[int, np.ndarray]:
     """Intrinsics of one scene keyed by image id: 3 x 3 float64 (OpenCV, pixels)."""
-    data = _read_json(path, "BOP scene_camera.json")
+    data = read_json(path, "BOP scene_camera.json")
     return {int(im_id): np.asarray(c["cam_K"], dtype=np.float64).reshape(3, 3) for im_id, c in data.items()}
 
 
 def read_test_targets(path: str | Path) -> list[BopTarget]:
     """The evaluation targets of a BOP test split (e.g. `test_targets_bop19.json`)."""
-    data = _read_json(path, "BOP test targets file")
+    data = read_json(path, "BOP test targets file")
     return [BopTarget(int(t["scene_id"]), int(t["im_id"]), int(t["obj_id"]), int(t["inst_count"])) for t in data]
 
 
@@ -147,7 +137,7 @@ def read_bop_results(path: str | Path) -> BopResults:
     if not path.is_file():
         raise FileNotFoundError(f"BOP results file not found: {path}")
     estimates, rejected = [], []
-    with path.open(newline="") as f:
+    with path.open(newline="", encoding=USER_TEXT_ENCODING) as f:
         reader = csv.reader(f)
         header = next(reader, None)
         if header is None or tuple(n.strip() for n in header) != RESULTS_HEADER:
