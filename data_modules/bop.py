@@ -23,6 +23,7 @@ from torch.utils.data import DataLoader, Dataset
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
 from rnnpose.geometry.perturb import PoseNoise, perturb_pose
+from rnnpose.initial_view import initial_view, small_view_note, view_problem
 from rnnpose.objects import BopFolder, ObjectRegistry, bop_object_id, bop_object_name, match_estimates, read_bop_results
 from rnnpose.objects.model import DEFAULT_NUM_POINTS
 
@@ -77,6 +78,10 @@ class BopRefinementDataset(Dataset):
         patch_size, patch_padding: the observed patch around the initial pose.
         scene_ids: restrict to these scenes.
         seed: base seed of the noise.
+
+    A sample's `init_problem` says why its
+    initial pose is not refined ("" where it is): none in `init_poses`, not usable, or the object
+    cannot be seen at it (`rnnpose.initial_view`); the evaluation counts such an instance wrong.
     """
 
     def __init__(self, split_dir: str | Path, objects: ObjectRegistry, init_poses: str | Path | None = None,
@@ -87,6 +92,7 @@ class BopRefinementDataset(Dataset):
         self.objects, self.noise, self.seed = objects, noise, int(seed)
         self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
         rows = scan_split(Path(split_dir), objects, scene_ids)
+        self.init_poses = None if init_poses is None else Path(init_poses)
         keys = [(scene_id, im_id, bop_object_id(objects[obj_index].name)) for scene_id, im_id, _, _, obj_index, _ in rows]
         estimates = {}
         if init_poses is not None:  # rejected rows are dropped first: an instance's valid hypothesis wins
@@ -105,6 +111,9 @@ class BopRefinementDataset(Dataset):
         inst = self.instances[index]
         T_gt = Pose.from_4x4(torch.from_numpy(inst.T_gt))
         has_init = self.noise is not None or inst.T_init is not None
+        name = self.objects[inst.obj_index].name
+        problem = "" if has_init else (f"no initial pose: {self.init_poses} has no valid row for scene {inst.scene_id}, "
+                                       f"image {inst.im_id}, object {bop_object_id(name)}")
         if self.noise is not None:
             generator = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
             T_init = perturb_pose(T_gt, self.noise, generator)
@@ -116,13 +125,22 @@ class BopRefinementDataset(Dataset):
             raise ValueError(f"cannot read {inst.rgb}: {error}") from error
         image_t = torch.from_numpy(image).permute(2, 0, 1)[None].double()  # 1 x 3 x H x W
         camera = Camera.from_K(torch.from_numpy(inst.K), (image.shape[1], image.shape[0]))
-        points = self.objects[inst.obj_index].points.double()[None]
+        model = self.objects[inst.obj_index]
+        points = model.points.double()[None]
+        if has_init:
+            view = initial_view(model, T_init.matrix(), inst.K, (image.shape[1], image.shape[0]))
+            problem = view_problem(model, view, inst.K) or ""
+            note = small_view_note(model, view)
+            if problem or note:
+                log.warning("scene %d, image %d, %s: %s", inst.scene_id, inst.im_id, name,
+                            f"{problem}; counted wrong" if problem else note)
         try:
             patch, patch_camera, _ = observed_patch(image_t, camera, T_init.unsqueeze(0), points, self.patch_size,
                                                     self.patch_padding)
         except ValueError as error:  # an estimate that cannot be cropped (behind the camera): a missed instance
             log.warning("scene %d, image %d, %s: initial pose not usable (%s); counted as missed", inst.scene_id,
-                        inst.im_id, self.objects[inst.obj_index].name, error)
+                        inst.im_id, name, error)
+            problem = f"initial pose not usable: {error}"
             has_init, T_init = False, Pose.from_4x4(torch.from_numpy(_MISSING_INIT))
             patch, patch_camera, _ = observed_patch(image_t, camera, T_init.unsqueeze(0), points, self.patch_size,
                                                     self.patch_padding)
@@ -133,6 +151,7 @@ class BopRefinementDataset(Dataset):
             "T_gt": T_gt.matrix().float(),
             "obj_index": torch.tensor(inst.obj_index, dtype=torch.long),
             "has_init": torch.tensor(has_init),
+            "init_problem": problem,
             "scene_id": torch.tensor(inst.scene_id),
             "im_id": torch.tensor(inst.im_id),
         }

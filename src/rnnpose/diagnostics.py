@@ -125,7 +125,9 @@ def _refine(refiner: Refiner, batch: Mapping[str, Tensor], objects: ObjectBatch,
     counts = iterations_per_cycle(out)
     errors = trajectory_errors(objects, batch["T_init"], out.trajectory[:, :sum(counts)].cpu(), T_gt, trees)
     ids = {k: batch[k].numpy() if k in batch else np.full(B, -1) for k in ("scene_id", "im_id")}
-    part = {"objects": np.array([m.name for m in objects.models]), **ids, "failed": out.failed.cpu().numpy(), **errors}
+    problems = np.array([bool(p) for p in batch.get("init_problem", [""] * B)])  # not refined: counted failed
+    part = {"objects": np.array([m.name for m in objects.models]), **ids,
+            "failed": out.failed.cpu().numpy() | problems, **errors}
     return part, np.repeat(np.arange(len(counts) + 1), [1, *counts])
 
 

@@ -6,7 +6,9 @@ trained weights with the baselines (`compare`) that ends a training.
 One rule for failures, here and in `rnnpose.refine`: an instance whose refinement failed (its
 pose could not be cropped or rendered, every solve failed, or the result is not finite) has no
 estimate: it counts as wrong, and `rnnpose.refine` leaves its row out of the results CSV. So does
-an instance the initial estimator missed (`has_init` False).
+an instance the initial estimator missed (`has_init` False) and one whose initial pose a loader
+says is not refined (`init_problem`, e.g. an object that cannot be seen at it): its
+per_instance.csv row says why (a missed one has no error figures).
 """
 
 from __future__ import annotations
@@ -107,14 +109,15 @@ def evaluate(
         out = refiner.refine_patches(batch["image"], batch["K"], batch["T_init"], obj_index,
                                      T_gt=T_gt if refiner.uses_ground_truth else None)
         has_init = batch["has_init"].bool() if "has_init" in batch else torch.ones_like(out.failed.cpu())
-        valid = ~out.failed.cpu() & has_init
+        refined = has_init & torch.tensor([not p for p in _init_problems(batch)])  # the refinement started from T_init
+        valid = ~out.failed.cpu() & refined
         batch_objects = objects.batch(obj_index)
         metric.update(batch_objects, out.T_m2c, T_gt, K=batch["K"], valid=valid)
-        accepted.update(out, has_init)
-        if out.failed.any():
-            _log_failures(batch, batch_objects, out)
+        accepted.update(out, refined)
+        if (out.failed.cpu() & refined).any():
+            _log_failures(batch, batch_objects, out, refined)
         if instances or figures:
-            rows = _instance_rows(batch, batch_objects, out, valid)
+            rows = _instance_rows(batch, batch_objects, out, valid, has_init, refined)
             result.instances.extend(rows if instances else [])
             for b, row in enumerate(rows):
                 if len(result.figures) < figures and row["object"] not in result.figures:
@@ -140,50 +143,47 @@ def _identity_of(batch: Mapping[str, Tensor], b: int) -> dict:
     return {"scene_id": scene, "im_id": image}
 
 
-def _log_failures(batch, objects, out: PatchRefinement) -> None:
-    reasons = failure_reasons(out)
-    for b in out.failed.nonzero()[:, 0].tolist():
+def _init_problems(batch: Mapping) -> list[str]:
+    """Why each sample's initial pose is not refined ("" where it is; a loader without the key
+    refines every one)."""
+    problems = batch.get("init_problem")
+    return [""] * len(batch["obj_index"]) if problems is None else list(problems)
+
+
+def _log_failures(batch, objects, out: PatchRefinement, refined: Tensor) -> None:
+    reasons = out.reasons()
+    for b in (out.failed.cpu() & refined).nonzero()[:, 0].tolist():
         where = _identity_of(batch, b)
         log.warning("refinement failed (counted wrong): scene %d, image %d, object %s: %s", where["scene_id"],
                     where["im_id"], objects.models[b].name, reasons[b])
 
 
-def failure_reasons(out: PatchRefinement) -> list[str | None]:
-    """Why each sample failed (None where it did not)."""
-    reasons: list[str | None] = [None] * len(out.failed)
-    cycles = out.output.cycles
-    rendered = cycles[0].render_mask.flatten(1).any(1) if cycles else out.output.usable
-    finite = torch.isfinite(out.output.T_final.data).all(-1)
-    for b in out.failed.nonzero()[:, 0].tolist():
-        if not bool(out.output.usable[b]):
-            reasons[b] = "the pose could not be cropped (not finite, or the object behind the camera)"
-        elif not bool(rendered[b]):
-            reasons[b] = "the object is not in view at the initial pose (empty render)"
-        elif not bool(finite[b]):
-            reasons[b] = "the refined pose is not finite"
-        else:
-            reasons[b] = "every solve failed (too few weighted pixels, or the field moved the object off)"
-    return reasons
-
-
-def _instance_rows(batch, objects, out: PatchRefinement, valid: Tensor) -> list[dict]:
+def _instance_rows(batch, objects, out: PatchRefinement, valid: Tensor, has_init: Tensor, refined: Tensor) -> list[dict]:
+    """One row per instance: an instance without an initial pose has no error figures; one that was
+    not refined (its `init_problem`) or whose refinement failed has its reason."""
     T_gt, K = batch["T_gt"], batch["K"]
-    before = pose_errors(objects, batch["T_init"], T_gt, K)
+    before = pose_errors(objects, batch["T_init"], T_gt, K, has_init)
     after = pose_errors(objects, out.T_m2c, T_gt, K, valid)
-    reasons = failure_reasons(out)
+    reasons, problems = out.reasons(), _init_problems(batch)
     iterations = out.trajectory.shape[1]
     failed_steps = out.output.iteration_failed.sum(1).tolist()
     rows = []
     for b, model in enumerate(objects.models):
         d = model.diameter
-        rows.append({**_identity_of(batch, b), "object": model.name,
-                     "add_s_init": float(before["add_s"][b]), "add_s": float(after["add_s"][b]),
-                     "add_s_init_d": float(before["add_s"][b]) / d, "add_s_d": float(after["add_s"][b]) / d,
-                     "rot_err_deg_init": float(before["rot_err"][b]), "rot_err_deg": float(after["rot_err"][b]),
-                     "trans_err_cm_init": float(before["trans_err"][b]), "trans_err_cm": float(after["trans_err"][b]),
-                     "failed": bool(out.failed[b]) or not bool(valid[b]), "reason": reasons[b] or "",
-                     "iterations": iterations, "iterations_failed": int(failed_steps[b]),
-                     **acceptance_columns(out, b)})
+        errors = {"add_s_init": float(before["add_s"][b]), "add_s": float(after["add_s"][b]),
+                  "add_s_init_d": float(before["add_s"][b]) / d, "add_s_d": float(after["add_s"][b]) / d,
+                  "rot_err_deg_init": float(before["rot_err"][b]), "rot_err_deg": float(after["rot_err"][b]),
+                  "trans_err_cm_init": float(before["trans_err"][b]), "trans_err_cm": float(after["trans_err"][b])}
+        if not bool(has_init[b]):  # no pose, no error figures
+            errors = dict.fromkeys(errors, "")
+        elif not bool(refined[b]):  # an initial pose, not refined: no refined figures
+            errors.update(dict.fromkeys(("add_s", "add_s_d", "rot_err_deg", "trans_err_cm"), ""))
+        reason = problems[b] or (reasons[b] or "" if bool(has_init[b]) else "no initial pose")
+        rows.append({**_identity_of(batch, b), "object": model.name, **errors,
+                     "failed": bool(out.failed[b]) or not bool(valid[b]), "reason": reason,
+                     "iterations": iterations if bool(refined[b]) else 0,
+                     "iterations_failed": int(failed_steps[b]) if bool(refined[b]) else 0,
+                     **(acceptance_columns(out, b) if bool(refined[b]) else acceptance_columns(None, b))})
     return rows
 
 

@@ -14,8 +14,10 @@ refined pose as JSON and an overlay PNG beside it out.
 
 The output CSV has the BOP columns `scene_id,im_id,obj_id,score,R,t,time` (R row-major, t in mm,
 score the initial estimate's, time the seconds spent on the image). The rule for failures, the one
-`rnnpose.evaluate` applies: an instance whose refinement failed (and a row whose initial pose is
-rejected) has no estimate, so its row is left out (the BOP toolkit then counts it as missed).
+`rnnpose.evaluate` applies: an instance whose refinement failed (an object that cannot be seen at
+its initial pose among them) and a row whose initial pose is rejected have no estimate, so their
+rows are left out (the BOP toolkit then counts them as missed); `<output stem>.failed.csv` beside
+the output lists each row left out with its reason.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import json  # noqa: E402
 import logging  # noqa: E402
 import time  # noqa: E402
 from collections import defaultdict  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import hydra  # noqa: E402
@@ -67,9 +70,12 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
     `hypotheses`: `best` (the highest-score valid row per image and object), `all` (every valid
     row) or `scored` (every valid row refined, the best-scoring pose per image and object kept;
     needs a scorer). With a scorer the `score` column is the scorer's value of the written pose
-    in the frame. Rejected rows are reported with their line and reason, and rows of an image that
-    the dataset does not have with the reason; both are left out. Returns counts: rows read,
-    rejected, not in the dataset, refined, failed (with a scorer: accepted).
+    in the frame. Rejected rows are reported with their line and reason, rows of an object without
+    a model or of an image that the dataset does not have with the reason, and rows whose
+    refinement failed (among them an object that cannot be seen at its initial pose) with the
+    refiner's reason; all are left out of `output` and written, with their reasons, to
+    `<output stem>.failed.csv` beside it (`failed_path`). Returns counts: rows read, rejected, of
+    objects without a model, not in the dataset, refined, failed (with a scorer: accepted).
     """
     if hypotheses not in ("best", "all", "scored"):
         raise ValueError(f"hypotheses must be 'best', 'all' or 'scored', got {hypotheses!r}")
@@ -78,18 +84,24 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1 (instances refined at once), got {batch_size}")
     check_output(output, input_path=init_poses)
+    check_output(failed_path(output), input_path=init_poses)
     results = read_bop_results(init_poses)
     log_rejected(results)
+    left_out = [LeftOut(*(r.key or ("", "", "")), "", f"{init_poses}:{r.line}: {r.reason}") for r in results.rejected]
     rows = list(best_estimates(results.estimates).values()) if hypotheses == "best" else list(results.estimates)
     known = {bop_object_id(name) for name in refiner.objects.names}
     unknown = sorted({r.obj_id for r in rows} - known)
     if unknown:
         log.warning("%s: rows of objects %s have no model in the dataset; left out", init_poses, unknown)
     by_image: dict[tuple[int, int], list[BopEstimate]] = defaultdict(list)
+    no_model = [LeftOut.of(row, f"object {row.obj_id} has no model in {folder.root / folder.models_dir}")
+                for row in rows if row.obj_id not in known]
+    left_out += no_model
     for row in rows:
         if row.obj_id in known:
             by_image[(row.scene_id, row.im_id)].append(row)
     outside = _images_outside(folder, by_image, init_poses)
+    left_out += outside
     if not by_image:
         raise ValueError(f"{init_poses}: no row to refine (read {results.rows_read}, rejected {len(results.rejected)})")
     written, failed, accepted = [], 0, 0
@@ -107,18 +119,22 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
         for row, result in zip(scored, refined):
             if result.failed:
                 failed += 1
-                log.warning("scene %d, image %d, object %d: refinement failed; row left out", scene_id, im_id,
-                            row.obj_id)
+                log.warning("scene %d, image %d, object %d: refinement failed (%s); row left out", scene_id, im_id,
+                            row.obj_id, result.reason)
+                left_out.append(LeftOut.of(row, f"refinement failed: {result.reason}"))
                 continue
             written.append((row, result.T_m2c, seconds))
         accepted += sum(bool(result.accepted) for result in refined)
     if hypotheses == "scored":
         written = best_scored(written)
     write_bop_csv(output, written)
-    counts = {"rows_read": results.rows_read, "rejected": len(results.rejected), "not_in_dataset": outside,
-              "refined": len(written), "failed": failed}
-    log.info("%s: %d rows read, %d rejected, %d not in the dataset, %d refined, %d failed (left out); wrote %s",
-             init_poses, counts["rows_read"], counts["rejected"], outside, counts["refined"], failed, output)
+    failed_csv = write_left_out(failed_path(output), left_out)
+    counts = {"rows_read": results.rows_read, "rejected": len(results.rejected), "no_model": len(no_model),
+              "not_in_dataset": len(outside), "refined": len(written), "failed": failed}
+    log.info("%s: %d rows read, %d rejected, %d of objects without a model, %d not in the dataset, %d refined, "
+             "%d failed (left out); wrote %s; %d row(s) left out, each with its reason, in %s", init_poses, counts["rows_read"],
+             counts["rejected"], counts["no_model"], counts["not_in_dataset"], counts["refined"], failed, output,
+             len(left_out), failed_csv)
     if refiner.scorer is not None:
         counts["accepted"] = accepted
         log.info("acceptance (%s scorer, margin %g): %d of %d refined poses accepted, the others kept their "
@@ -127,22 +143,60 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
     return counts
 
 
-def _images_outside(folder: BopFolder, by_image: dict[tuple[int, int], list[BopEstimate]], init_poses: Path) -> int:
-    """Drop from `by_image` the images the dataset does not have, naming each and why; the number
-    of rows dropped. A file none of whose images is in the dataset is an error naming the scenes."""
+def _images_outside(folder: BopFolder, by_image: dict[tuple[int, int], list[BopEstimate]],
+                    init_poses: Path) -> list["LeftOut"]:
+    """Drop from `by_image` the images the dataset does not have, naming each and why; the rows
+    dropped. A file none of whose images is in the dataset is an error naming the scenes."""
     asked = sorted({scene for scene, _ in by_image})
-    dropped = 0
+    dropped = []
     for key in sorted(by_image):
         reason = folder.has_image(*key)
         if reason is not None:
             rows = by_image.pop(key)
-            dropped += len(rows)
+            dropped += [LeftOut.of(row, reason) for row in rows]
             log.warning("%s: %d row(s) of scene %d, image %d left out: %s", init_poses, len(rows), *key, reason)
     if dropped and not by_image:
         present = folder.scene_ids()
         raise ValueError(f"{init_poses}: no row is for an image of {folder.split_dir}: the file's rows are for scenes "
                          f"{asked}, the split holds scenes {present}")
     return dropped
+
+
+@dataclass(frozen=True)
+class LeftOut:
+    """A row of the initial poses that is not in the output, and why (`<output>.failed.csv`)."""
+
+    scene_id: int | str
+    im_id: int | str
+    obj_id: int | str
+    score: float | str
+    reason: str
+
+    @classmethod
+    def of(cls, row: BopEstimate, reason: str) -> "LeftOut":
+        return cls(row.scene_id, row.im_id, row.obj_id, row.score, reason)
+
+
+LEFT_OUT_COLUMNS = ("scene_id", "im_id", "obj_id", "score", "reason")
+
+
+def failed_path(output: Path) -> Path:
+    """Where BOP mode writes the rows it left out of `output` (the BOP format has no column for
+    a reason): `refined.csv` -> `refined.failed.csv`."""
+    output = Path(output)
+    return output.with_name(f"{output.stem}.failed.csv")
+
+
+def write_left_out(path: Path, rows: list[LeftOut]) -> Path:
+    """`<output>.failed.csv`: one row per row of the initial poses left out (LEFT_OUT_COLUMNS; the
+    header alone where none was)."""
+    with Path(path).open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(LEFT_OUT_COLUMNS)
+        for row in rows:
+            writer.writerow([row.scene_id, row.im_id, row.obj_id,
+                             f"{row.score:.6g}" if isinstance(row.score, float) else row.score, row.reason])
+    return Path(path)
 
 
 def check_output(output: Path, input_path: Path | None = None, key: str = "output") -> None:
@@ -226,6 +280,20 @@ def read_init_pose(path: Path) -> np.ndarray:
     return T
 
 
+def check_image_size(rgb: np.ndarray, K: np.ndarray, size: tuple[int, int] | None, image: Path, camera: Path) -> None:
+    """Fail, naming both files, where the camera does not describe the image: its size where the
+    camera file gives one, else (a `scene_camera.json` entry) K's principal point, which lies
+    inside the image it was calibrated for."""
+    height, width = rgb.shape[:2]
+    if size is not None and size != (width, height):
+        raise ValueError(f"{image} is {width} x {height} pixels, the camera of {camera} is for "
+                         f"{size[0]} x {size[1]}: its K does not describe this image")
+    cx, cy = float(K[0, 2]), float(K[1, 2])
+    if not (-0.5 <= cx <= width - 0.5 and -0.5 <= cy <= height - 0.5):
+        raise ValueError(f"{image} is {width} x {height} pixels, but the principal point of {camera}'s K, "
+                         f"({cx:.4g}, {cy:.4g}), lies outside it: its K is for another image size")
+
+
 def refine_single(refiner: Refiner, image: Path, camera: Path, mesh: Path, init: Path, output: Path, *,
                   units: str, T_gt: np.ndarray | None = None) -> RefineResult:
     """Refine one pose; writes `output` (JSON) and `<output stem>_overlay.png` beside it."""
@@ -233,23 +301,24 @@ def refine_single(refiner: Refiner, image: Path, camera: Path, mesh: Path, init:
     check_output(output)
     rgb = np.asarray(Image.open(image).convert("RGB"))
     K, size = read_camera(camera)
-    if size is not None and size != (rgb.shape[1], rgb.shape[0]):
-        raise ValueError(f"{image} is {rgb.shape[1]} x {rgb.shape[0]} pixels, the camera of {camera} is for "
-                         f"{size[0]} x {size[1]}: its K does not describe this image")
+    check_image_size(rgb, K, size, image, camera)
     label = Path(mesh).stem
     refiner.add_object(label, mesh, units=units)
     result = refiner.refine(rgb, K, read_init_pose(init), label, T_gt=T_gt)
     output.parent.mkdir(parents=True, exist_ok=True)
-    record = {"T_m2c": result.T_m2c.tolist(), "failed": result.failed, "refiner": refiner.name,
+    record = {"T_m2c": result.T_m2c.tolist(), "failed": result.failed, "reason": result.reason, "refiner": refiner.name,
               "R": result.T_m2c[:3, :3].reshape(-1).tolist(), "t_mm": (result.T_m2c[:3, 3] / MM_TO_M).tolist(),
               "T_init": result.T_init.tolist(), "trajectory": result.trajectory.tolist(),
               "accepted": result.accepted, "score": result.score}
     output.write_text(json.dumps(record, indent=2) + "\n")
     overlay = output.with_name(f"{output.stem}_overlay.png")
     Image.fromarray(result.overlay(rgb, T_gt)).save(overlay)
-    log.info("refined pose (%s)%s%s written to %s; overlay %s", refiner.name, " FAILED: initial pose kept" if
-             result.failed else "", " (rejected by the scorer: initial pose kept)" if result.accepted is False else "",
-             output, overlay)
+    if result.failed:
+        log.warning("refinement (%s) FAILED: %s; the initial pose is kept in %s; overlay %s", refiner.name,
+                    result.reason, output, overlay)
+        return result
+    log.info("refined pose (%s)%s written to %s; overlay %s", refiner.name,
+             " (rejected by the scorer: initial pose kept)" if result.accepted is False else "", output, overlay)
     return result
 
 

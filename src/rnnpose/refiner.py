@@ -4,7 +4,7 @@
     refiner = rnnpose.Refiner.from_checkpoint("best.ckpt")          # or Refiner.classical()
     refiner.add_object("duck", "obj_000009.ply", units="mm")         # features cached once
     result = refiner.refine(rgb, K, T_init, "duck")                   # a full H x W x 3 frame
-    result.T_m2c, result.failed, result.trajectory, result.overlay(rgb)
+    result.T_m2c, result.failed, result.reason, result.trajectory, result.overlay(rgb)
 
 Poses in and out are 4 x 4 model-to-camera matrices in metres (OpenCV camera frame). The
 refiner cuts the observed patch around the initial pose itself, with the patch settings the
@@ -14,6 +14,7 @@ the checkpoint evaluation during training call the same object (`refine_patches`
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -26,6 +27,7 @@ from torch import Tensor
 from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
+from rnnpose.initial_view import initial_view, small_view_note, view_problem
 from rnnpose.models.classical_flow import DISField
 from rnnpose.models.loop import RefinementLoop
 from rnnpose.models.oracle_field import OracleField
@@ -38,6 +40,8 @@ from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
 from rnnpose.scoring.acceptance import accept_refinements
 from rnnpose.scoring.base import PoseScorer
+
+log = logging.getLogger(__name__)
 
 # The baselines, by name: the field estimator each puts in a loop (None: the identity refiner, no loop).
 BASELINES: dict[str, type | None] = {"identity": None, "classical": DISField, "oracle": OracleField}
@@ -63,14 +67,32 @@ class PatchRefinement:
     score_init: Tensor | None = None
     score: Tensor | None = None
 
+    def reasons(self) -> list[str | None]:
+        """Why each sample failed (None where it did not)."""
+        reasons: list[str | None] = [None] * len(self.failed)
+        out = self.output
+        rendered = out.cycles[0].render_mask.flatten(1).any(1) if out.cycles else out.usable
+        finite = torch.isfinite(out.T_final.data).all(-1)
+        for b in self.failed.nonzero()[:, 0].tolist():
+            if not bool(out.usable[b]):
+                reasons[b] = "the pose could not be cropped (not finite, or the object behind the camera)"
+            elif not bool(rendered[b]):
+                reasons[b] = "the object is not in view at the initial pose (empty render)"
+            elif not bool(finite[b]):
+                reasons[b] = "the refined pose is not finite"
+            else:
+                reasons[b] = "every solve failed (too few weighted pixels, or the field moved the object off)"
+        return reasons
+
 
 @dataclass
 class RefineResult:
     """The refinement of one object in one full frame.
 
     T_m2c: `4 x 4` float64 refined pose (metres; the initial pose where `failed`); failed: the
-    refinement gave no usable estimate; trajectory: `(K N) x 4 x 4` the estimate after every
-    iteration; T_init, K, label: what was refined. With a scorer: `accepted`, whether `T_m2c` is
+    refinement gave no usable estimate, and `reason` says why (None where it did not fail);
+    trajectory: `(K N) x 4 x 4` the estimate after every iteration (`0 x 4 x 4` where the object
+    could not be seen at the initial pose, `rnnpose.initial_view`); T_init, K, label: what was refined. With a scorer: `accepted`, whether `T_m2c` is
     the refined pose (else exactly `T_init`), and `score`, the scorer's value of `T_m2c` (None without).
     """
 
@@ -83,6 +105,7 @@ class RefineResult:
     object: ObjectModel = field(repr=False)
     accepted: bool | None = None
     score: float | None = None
+    reason: str | None = None
 
     def overlay(self, rgb: np.ndarray | Tensor, T_gt: np.ndarray | Tensor | None = None) -> np.ndarray:
         """The frame with the object's 3D box at the initial (white), refined (red) and, if given,
@@ -248,36 +271,60 @@ class Refiner:
 
     def refine_batch(self, images: Sequence, Ks: Sequence, T_inits: Sequence, labels: Sequence[str], *,
                      T_gts: Sequence | None = None) -> list[RefineResult]:
-        """`refine` of several objects (in one frame or several) at once, as one batch."""
+        """`refine` of several objects (in one frame or several) at once, as one batch. An object that
+        cannot be seen at its initial pose (`rnnpose.initial_view`) is not refined: its result is a
+        failure with the reason, and the others are refined without it."""
         if not (len(images) == len(Ks) == len(T_inits) == len(labels)) or not labels:
             raise ValueError(f"refine_batch needs as many images, Ks, T_inits and labels (got {len(images)}, "
                              f"{len(Ks)}, {len(T_inits)}, {len(labels)})")
         objects = self.objects
         obj_index = torch.tensor([objects.index(label) for label in labels])
-        patches, patch_K = [], []
         T0 = torch.stack([_pose_matrix(T, f"T_init of {label}") for T, label in zip(T_inits, labels)])
-        for rgb, K, T, i in zip(images, Ks, T0, obj_index.tolist()):
-            frame = torch.tensor(as_uint8_frame(rgb)).permute(2, 0, 1)[None].double() / 255.0
-            camera = Camera.from_K(torch.as_tensor(np.asarray(K), dtype=torch.float64)[None], frame.shape[-1:-3:-1])
-            try:
-                patch, patch_camera, _ = observed_patch(frame, camera, Pose.from_4x4(T[None]),
-                                                        objects[i].points.double()[None], self.patch_size,
+        frames = [as_uint8_frame(rgb) for rgb in images]
+        problems: list[str | None] = []
+        patches, patch_K = [], []
+        for frame, K, T, i in zip(frames, Ks, T0, obj_index.tolist()):
+            model = objects[i]
+            image = torch.tensor(frame).permute(2, 0, 1)[None].double() / 255.0
+            camera = Camera.from_K(torch.as_tensor(np.asarray(K), dtype=torch.float64)[None], image.shape[-1:-3:-1])
+            try:  # a pose no crop can be cut around is an input error, not a failure
+                patch, patch_camera, _ = observed_patch(image, camera, Pose.from_4x4(T[None]),
+                                                        model.points.double()[None], self.patch_size,
                                                         self.patch_padding)
             except ValueError as err:
-                raise ValueError(f"{objects[i].name} at T_init: {err}{units_hint(objects[i], T)}") from None
+                raise ValueError(f"{model.name} at T_init: {err}{units_hint(model, T)}") from None
+            view = initial_view(model, T, K, (frame.shape[1], frame.shape[0]))
+            problems.append(view_problem(model, view, K))
+            if problems[-1] is not None:
+                continue
+            if (note := small_view_note(model, view)) is not None:
+                log.warning("%s", note)
             patches.append(patch[0].float().clamp(0, 1))
             patch_K.append(patch_camera.K[0].float())
-        T_gt = None if T_gts is None else torch.stack([_pose_matrix(T, "T_gt", check_rotation=False)
-                                                       for T in T_gts]).float()
-        out = self.refine_patches(torch.stack(patches), torch.stack(patch_K), T0.float(), obj_index, T_gt=T_gt)
-        if out.accepted is not None:  # a rejected refinement returns the initial pose exactly (float64)
-            out.T_m2c = torch.where(out.accepted.cpu()[:, None, None], out.T_m2c.double().cpu(), T0)
-        return [RefineResult(T_m2c=out.T_m2c[b].double().cpu().numpy(), failed=bool(out.failed[b]),
-                             trajectory=out.trajectory[b].double().cpu().numpy(), T_init=T0[b].numpy(),
-                             K=np.asarray(Ks[b], dtype=np.float64), label=labels[b], object=objects[int(obj_index[b])],
-                             accepted=None if out.accepted is None else bool(out.accepted[b]),
-                             score=None if out.score is None else float(out.score[b]))
-                for b in range(len(labels))]
+        seen = [b for b, problem in enumerate(problems) if problem is None]
+        results: list[RefineResult | None] = [None] * len(labels)
+        if seen:
+            T_gt = None if T_gts is None else torch.stack([_pose_matrix(T_gts[b], "T_gt", check_rotation=False)
+                                                           for b in seen]).float()
+            out = self.refine_patches(torch.stack(patches), torch.stack(patch_K), T0[seen].float(), obj_index[seen],
+                                      T_gt=T_gt)
+            T_m2c = out.T_m2c.double().cpu()
+            if out.accepted is not None:  # a rejected refinement returns the initial pose exactly (float64)
+                T_m2c = torch.where(out.accepted.cpu()[:, None, None], T_m2c, T0[seen])
+            reasons = out.reasons()
+            for j, b in enumerate(seen):
+                results[b] = RefineResult(
+                    T_m2c=T_m2c[j].numpy(), failed=bool(out.failed[j]), trajectory=out.trajectory[j].double().cpu().numpy(),
+                    T_init=T0[b].numpy(), K=np.asarray(Ks[b], dtype=np.float64), label=labels[b],
+                    object=objects[int(obj_index[b])], accepted=None if out.accepted is None else bool(out.accepted[j]),
+                    score=None if out.score is None else float(out.score[j]), reason=reasons[j])
+        for b, problem in enumerate(problems):
+            if problem is not None:
+                log.warning("%s: refinement failed: %s", labels[b], problem)
+                results[b] = RefineResult(T_m2c=T0[b].numpy(), failed=True, trajectory=np.zeros((0, 4, 4)),
+                                          T_init=T0[b].numpy(), K=np.asarray(Ks[b], dtype=np.float64),
+                                          label=labels[b], object=objects[int(obj_index[b])], reason=problem)
+        return results
 
     @torch.no_grad()
     def refine_patches(self, image: Tensor, K: Tensor, T_init: Tensor, obj_index: Tensor,

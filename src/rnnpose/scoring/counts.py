@@ -41,7 +41,8 @@ class AcceptanceCount:
 
 
 def acceptance_columns(out, b: int) -> dict:
-    """per_instance.csv's `accepted`, `score_init`, `score` of sample `b` (empty without a scorer)."""
-    if out.accepted is None:
+    """per_instance.csv's `accepted`, `score_init`, `score` of sample `b` (empty without a scorer,
+    or `out` None: a sample that was not refined)."""
+    if out is None or out.accepted is None:
         return {"accepted": "", "score_init": "", "score": ""}
     return {"accepted": bool(out.accepted[b]), "score_init": float(out.score_init[b]), "score": float(out.score[b])}

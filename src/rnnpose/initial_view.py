@@ -1,0 +1,90 @@
+"""Whether an object can be seen at its initial pose: the check every refinement of a full frame
+passes first (`Refiner.refine_batch`, the BOP evaluation's samples).
+
+At `T_init` the model's surface points are projected with the frame's camera. The refinement is a
+failure, with its reason, where fewer than `MIN_ON_IMAGE` of them fall on the image (the object
+is off the image: a pose for another image or camera, a K for another image size), or where
+their bounding box is under `MIN_SIDE_PX` pixels (nothing to refine: most often a mesh in the
+wrong units, a centimetre mesh read as millimetres is 10 x too small). Between `MIN_SIDE_PX` and
+`SMALL_SIDE_PX` the object is refined with a warning: a small object and a mesh in the wrong
+units cannot be told apart from the pose. On the 20 real frames of the LM-O sample the coarse
+estimates put at least 41 % of an object's points on the image and make it at least 47 px across.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from rnnpose.geometry import Camera, Pose
+from rnnpose.objects.model import ObjectModel
+
+MIN_ON_IMAGE = 0.1  # of the model's surface points, projecting onto the image
+MIN_SIDE_PX = 16.0  # the projected object's larger side: below it, a failure
+SMALL_SIDE_PX = 30.0  # below it, refined with a warning
+# How much too small a mesh in the wrong units is.
+UNIT_MISTAKES = ((10, "a mesh in centimetres read as millimetres"), (100, "a mesh in metres read as centimetres"),
+                 (1000, "a mesh in metres read as millimetres"))
+
+
+@dataclass(frozen=True)
+class InitialView:
+    """How the object falls on the image at its initial pose: `on_image`, the fraction of its
+    points that are in front of the camera and project inside the `size` (w, h) image; `side_px`, the
+    larger side of their bounding box; `centre`, its centre (pixels); `distance`, |t| (metres)."""
+
+    on_image: float
+    side_px: float
+    centre: tuple[float, float]
+    distance: float
+    size: tuple[int, int]
+
+
+def initial_view(model: ObjectModel, T_init: Tensor | np.ndarray, K: Tensor | np.ndarray,
+                 size: tuple[int, int]) -> InitialView:
+    """The `InitialView` of `model` at `T_init` (4 x 4, metres) in a `size` (w, h) image with `K`."""
+    T = torch.as_tensor(np.asarray(T_init, dtype=np.float64))
+    camera = Camera.from_K(torch.as_tensor(np.asarray(K, dtype=np.float64)), size)
+    p3d = Pose.from_4x4(T).transform(model.points.double())  # N x 3
+    p2d, inside = camera.project(p3d)
+    front = p3d[:, 2] > camera.eps
+    seen = p2d[front]
+    lo, hi = (seen.amin(0), seen.amax(0)) if len(seen) else (torch.zeros(2), torch.zeros(2))
+    return InitialView(on_image=float(inside.double().mean()), side_px=float((hi - lo).max()),
+                       centre=tuple(float(v) for v in (lo + hi) / 2), distance=float(T[:3, 3].norm()),
+                       size=(int(size[0]), int(size[1])))
+
+
+def view_problem(model: ObjectModel, view: InitialView, K: Tensor | np.ndarray) -> str | None:
+    """Why `model` cannot be refined from its `view`, None where it can."""
+    w, h = view.size
+    if view.on_image < MIN_ON_IMAGE:
+        cx, cy = float(np.asarray(K)[0, 2]), float(np.asarray(K)[1, 2])
+        hint = (f"K's principal point ({cx:.4g}, {cy:.4g}) lies outside the image: is K this image's camera?"
+                if not (0 <= cx <= w and 0 <= cy <= h) else "is T_init a pose in this image, with this camera?")
+        return (f"not on the image at T_init: {view.on_image:.0%} of {model.name}'s points project onto the "
+                f"{w} x {h} image (needs {MIN_ON_IMAGE:.0%}; it is centred at ({view.centre[0]:.4g}, "
+                f"{view.centre[1]:.4g}) px); {hint}")
+    if view.side_px < MIN_SIDE_PX:
+        return (f"too small to refine at T_init: {model.name} is {view.side_px:.3g} px across in the image (needs "
+                f"{MIN_SIDE_PX:g} px), {model.diameter * 1e3:.3g} mm across at {view.distance:.3g} m: "
+                f"{_units_question(model, view)}")
+    return None
+
+
+def small_view_note(model: ObjectModel, view: InitialView) -> str | None:
+    """A warning where `model` is refined but so small in the image that its units are in doubt."""
+    if MIN_SIDE_PX <= view.side_px < SMALL_SIDE_PX:
+        return (f"{model.name} is {view.side_px:.3g} px across at T_init ({model.diameter * 1e3:.3g} mm across at "
+                f"{view.distance:.3g} m): refined, but an object this small in the image cannot be told from a mesh "
+                f"in the wrong units: {_units_question(model, view)}")
+    return None
+
+
+def _units_question(model: ObjectModel, view: InitialView) -> str:
+    factor, mistake = next(((f, m) for f, m in UNIT_MISTAKES if view.side_px * f >= SMALL_SIDE_PX), UNIT_MISTAKES[-1])
+    return (f"with {factor} x its size ({mistake}) it would be {view.side_px * factor:.3g} px across. Are the mesh's "
+            "units the ones given to add_object (units=)?")
