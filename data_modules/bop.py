@@ -11,6 +11,7 @@ disturbed with a `PoseNoise` (the paper's robustness protocol).
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,8 +46,10 @@ class _Instance:
     T_init: np.ndarray | None
 
 
-def scan_split(split_dir: Path, objects: ObjectRegistry, scene_ids=None) -> list[tuple[int, int, Path, np.ndarray, int, np.ndarray]]:
-    """Every annotated instance of a known object: (scene, image, rgb path, K, obj_index, T_gt)."""
+def scan_split(split_dir: Path, objects: ObjectRegistry, scene_ids=None, left_out: Counter | None = None
+               ) -> list[tuple[int, int, Path, np.ndarray, int, np.ndarray]]:
+    """Every annotated instance of a known object: (scene, image, rgb path, K, obj_index, T_gt);
+    `left_out` counts, per BOP object id, the instances of objects `objects` does not have."""
     split_dir = Path(split_dir)
     folder = BopFolder(split_dir.parent, split_dir.name)
     scenes = folder.scene_ids()
@@ -63,6 +66,8 @@ def scan_split(split_dir: Path, objects: ObjectRegistry, scene_ids=None) -> list
                 name = bop_object_name(inst.obj_id)
                 if name in names:
                     rows.append((scene_id, im_id, rgb, K, objects.index(name), inst.T_m2c))
+                elif left_out is not None:
+                    left_out[inst.obj_id] += 1
     return rows
 
 
@@ -78,20 +83,28 @@ class BopRefinementDataset(Dataset):
         patch_size, patch_padding: the observed patch around the initial pose.
         scene_ids: restrict to these scenes.
         seed: base seed of the noise.
+        models_source: where `objects` were read (named where a ground-truth object has no model).
 
-    A sample's `init_problem` says why its
+    The instances of an object `objects` does not have are left out, named in a warning and
+    counted in `left_out` (`{object name: instances}`). A sample's `init_problem` says why its
     initial pose is not refined ("" where it is): none in `init_poses`, not usable, or the object
     cannot be seen at it (`rnnpose.initial_view`); the evaluation counts such an instance wrong.
     """
 
     def __init__(self, split_dir: str | Path, objects: ObjectRegistry, init_poses: str | Path | None = None,
                  noise: PoseNoise | None = None, patch_size: int = PATCH_SIZE, patch_padding: float = PATCH_PADDING,
-                 scene_ids=None, seed: int = 0) -> None:
+                 scene_ids=None, seed: int = 0, models_source: str = "the object registry") -> None:
         if (init_poses is None) == (noise is None):
             raise ValueError("give exactly one source of initial poses: init_poses (a results CSV) or noise")
         self.objects, self.noise, self.seed = objects, noise, int(seed)
         self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
-        rows = scan_split(Path(split_dir), objects, scene_ids)
+        left_out: Counter = Counter()
+        rows = scan_split(Path(split_dir), objects, scene_ids, left_out)
+        self.left_out = {bop_object_name(obj_id): n for obj_id, n in sorted(left_out.items())}
+        for name, n in self.left_out.items():
+            log.warning("%s: %d ground-truth instance(s) of %s (object %d) are NOT evaluated: %s has no model of it "
+                        "(add its entry and model to evaluate them)", split_dir, n, name, bop_object_id(name),
+                        models_source)
         self.init_poses = None if init_poses is None else Path(init_poses)
         keys = [(scene_id, im_id, bop_object_id(objects[obj_index].name)) for scene_id, im_id, _, _, obj_index, _ in rows]
         estimates = {}
@@ -186,7 +199,9 @@ class BopDataModule(L.LightningDataModule):
         self.objects = folder.objects(num_points)
         csv = None if init_poses is None else folder.file(init_poses)
         self.dataset = BopRefinementDataset(folder.split_dir, self.objects, csv, None if csv else eval_noise,
-                                            patch_size, patch_padding, scene_ids, seed)
+                                            patch_size, patch_padding, scene_ids, seed,
+                                            models_source=str(folder.root / models_dir / "models_info.json"))
+        self.left_out = self.dataset.left_out  # {object name: ground-truth instances not evaluated}
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.patch_size, self.patch_padding = self.dataset.patch_size, self.dataset.patch_padding
 

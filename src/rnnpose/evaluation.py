@@ -230,12 +230,19 @@ def write_metrics(path: str | Path, record: Mapping) -> Path:
 def evaluate_split(refiner: Refiner, datamodule, split: str, output_dir: str | Path, *, data: str,
                    instances: bool = True, figures: int = 8, extra: Mapping | None = None) -> tuple[Evaluation, dict]:
     """`evaluate` on a DataModule's `<split>_dataloader()`, with a progress bar; writes
-    `metrics.json` (its record, plus `extra`), and with `instances` / `figures` `per_instance.csv`
+    `metrics.json` (its record, plus `extra`, plus `left_out`, the DataModule's ground-truth
+    instances per object that it could not evaluate, where there are any), and with `instances` / `figures` `per_instance.csv`
     and `overlays/<object>.png`, into `output_dir`. Returns (the evaluation, the record)."""
     loader_of = split_loader(datamodule, split)
     datamodule.setup("test")
     result = evaluate(refiner, loader_of(), datamodule.objects, instances=instances, figures=figures, progress=True)
     record = {**metrics_record(result.metrics, refiner=refiner.name, data=data), **(extra or {})}
+    left_out = getattr(datamodule, "left_out", None)
+    if left_out:  # ground-truth instances of objects without a model: named, never averaged away
+        record["left_out"] = dict(left_out)
+        log.warning("NOT in these metrics: %d ground-truth instance(s) of objects without a model (%s); "
+                    "metrics.json's left_out names them", sum(left_out.values()),
+                    ", ".join(f"{name}: {n}" for name, n in left_out.items()))
     if result.acceptance is not None:
         record["acceptance"] = result.acceptance
         log.info("acceptance (%s scorer, margin %g): %d of %d refined poses accepted, %d rejected (initial pose kept)",

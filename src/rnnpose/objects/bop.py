@@ -7,6 +7,7 @@ the BOP toolkit, see `rnnpose.objects.symmetry`).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from rnnpose.objects.model import DEFAULT_NUM_POINTS, ObjectModel
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.objects.symmetry import symmetry_set
 
+log = logging.getLogger(__name__)
 BOP_UNITS = Units.MM  # models, models_info.json, scene_gt.json and results files
 MM_TO_M = BOP_UNITS.metres
 
@@ -87,6 +89,11 @@ def load_bop_models(
     models_dir = Path(models_dir)
     info = read_models_info(models_dir)
     ids = sorted(info) if obj_ids is None else [int(i) for i in obj_ids]
+    if obj_ids is None:
+        for path in sorted(models_dir.glob("obj_*.ply")):
+            if path.stem[4:].isdigit() and int(path.stem[4:]) not in info:
+                log.warning("%s has no entry in %s: object %d is left out (add its entry, with its diameter in mm, "
+                            "to use it)", path, models_dir / "models_info.json", int(path.stem[4:]))
     missing_info = [i for i in ids if i not in info]
     if missing_info:
         raise KeyError(f"{models_dir / 'models_info.json'} has no entry for object ids {missing_info}")

@@ -1,0 +1,62 @@
+"""What used to pass without a word: ground-truth objects without a model, instances without an
+initial pose. Each is now counted and named."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+
+import pytest
+
+import rnnpose
+from rnnpose.data_modules.bop import BopDataModule
+from rnnpose.evaluation import evaluate, evaluate_split
+
+COARSE = "init_poses/coarse_lmo-test.csv"
+FAST_LMO = {"num_points": 64, "patch_size": 32, "batch_size": 150}
+
+
+def _sample_without(lmo_sample, tmp_path, obj_id: int):
+    """The LM-O sample, linked file by file, with `obj_id` dropped from models_info.json."""
+    root = tmp_path / "lmo"
+    (root / "models").mkdir(parents=True)
+    for name in ("test", "models_eval", "init_poses"):
+        os.symlink(lmo_sample / name, root / name)
+    for ply in (lmo_sample / "models").glob("*.ply"):
+        os.symlink(ply, root / "models" / ply.name)
+    info = json.loads((lmo_sample / "models" / "models_info.json").read_text())
+    info.pop(str(obj_id))
+    (root / "models" / "models_info.json").write_text(json.dumps(info))
+    return root
+
+
+def test_ground_truth_of_an_object_without_a_model_is_counted_and_named(lmo_sample, tmp_path, caplog):
+    root = _sample_without(lmo_sample, tmp_path, 5)
+    with caplog.at_level(logging.WARNING):
+        dm = BopDataModule(str(root), init_poses=COARSE, **FAST_LMO)
+        _, record = evaluate_split(rnnpose.Refiner.identity(), dm, "test", tmp_path / "run", data="lmo", figures=0)
+    n = dm.left_out["obj_000005"]
+    assert dm.left_out == {"obj_000005": n} and n > 0 and record["left_out"] == {"obj_000005": n}
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["left_out"] == {"obj_000005": n}
+    assert record["num_samples"] + n == 150  # every instance counted or named
+    assert f"{n} ground-truth instance(s) of obj_000005 (object 5) are NOT evaluated: " \
+           f"{root / 'models' / 'models_info.json'} has no model of it" in caplog.text
+    assert "obj_000005.ply has no entry in" in caplog.text
+    assert f"NOT in these metrics: {n} ground-truth instance(s) of objects without a model (obj_000005: {n})" \
+        in caplog.text
+
+
+def test_instances_without_an_initial_pose_have_no_error_figures_and_say_why(lmo_sample):
+    dm = BopDataModule(str(lmo_sample), init_poses=COARSE, **FAST_LMO)
+    assert dm.left_out == {}  # the sample's every object has its model
+    result = evaluate(rnnpose.Refiner.identity(), dm.test_dataloader(), dm.objects, instances=True)
+    missed = [r for r in result.instances if r["reason"].startswith("no initial pose")]
+    assert len(missed) == 23 and len(result.instances) == 150
+    for row in missed:
+        assert row["failed"] and row["iterations"] == 0
+        assert all(row[k] == "" for k in ("add_s_init", "add_s", "rot_err_deg_init", "trans_err_cm_init",
+                                          "rot_err_deg", "trans_err_cm", "add_s_init_d", "add_s_d"))
+        assert f"{lmo_sample / COARSE} has no valid row for scene 2, image {row['im_id']}, object " in row["reason"]
+    assert all(isinstance(r["add_s_init"], float) and r["reason"] == "" for r in result.instances if r not in missed)
+    assert round(result.metrics["mean"]["add_s_0.1d"], 2) == 39.45  # the sample's identity, unchanged
