@@ -1,5 +1,6 @@
 """What used to pass without a word: ground-truth objects without a model, instances without an
-initial pose. Each is now counted and named."""
+initial pose, a scorer with nothing to accept, a report with nothing in it. Each is now counted and
+named, or refused with what to do."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import os
 import pytest
 
 import rnnpose
+from hydra_helpers import composed
 from rnnpose.data_modules.bop import BopDataModule
 from rnnpose.evaluation import evaluate, evaluate_split
 
@@ -60,3 +62,38 @@ def test_instances_without_an_initial_pose_have_no_error_figures_and_say_why(lmo
         assert f"{lmo_sample / COARSE} has no valid row for scene 2, image {row['im_id']}, object " in row["reason"]
     assert all(isinstance(r["add_s_init"], float) and r["reason"] == "" for r in result.instances if r not in missed)
     assert round(result.metrics["mean"]["add_s_0.1d"], 2) == 39.45  # the sample's identity, unchanged
+
+
+def test_evaluate_refuses_a_scorer_on_a_results_file(lmo_sample, tmp_path):
+    from rnnpose.evaluate import run
+
+    with composed("evaluate", ["data=lmo_sample", f"data.root={lmo_sample}", f"results={COARSE}", "scorer=edges"],
+                  tmp_path) as cfg:
+        with pytest.raises(ValueError, match=r"results=init_poses/coarse_lmo-test.csv scores the file's poses as they "
+                                             r"are: there is no refined pose for scorer=edges to accept or reject; "
+                                             r"drop scorer= .*rnnpose.refine refiner=identity scorer=edges "
+                                             r"hypotheses=scored"):
+            run(cfg)
+    assert not (tmp_path / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("config", ["evaluate", "diagnose"])
+def test_a_scorer_on_the_identity_refiner_is_refused(config, tmp_path):
+    from importlib import import_module
+
+    with composed(config, ["refiner=identity", "scorer=edges", "data.test_size=2"], tmp_path) as cfg:
+        with pytest.raises(ValueError, match=r"scorer=edges accepts or rejects refined poses, and refiner=identity "
+                                             r"refines none .*drop scorer=, or choose a refiner that refines"):
+            import_module(f"rnnpose.{config}").run(cfg)
+
+
+def test_diagnose_of_the_identity_alone_reports_the_initial_poses(tmp_path):
+    from rnnpose.diagnose import run
+
+    small = ["data.test_size=7", "data.batch_size=7", "data.num_workers=0", "data.patch_size=64",
+             "data.objects.num_points=128"]
+    with composed("diagnose", ["refiner=identity", "beside=[]", *small], tmp_path) as cfg:
+        run(cfg)
+    text = (tmp_path / "iterations.md").read_text()
+    assert "## The initial poses (identity: no iteration, 7 instances)" in text
+    assert "| **mean** | 7 (0, 0) |" in text and "| object | n (failed, no initial pose) | initial |" in text

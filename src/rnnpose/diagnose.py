@@ -28,6 +28,7 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.diagnostics import Trajectories, collect, iteration_figure, report, write_instances  # noqa: E402
+from rnnpose.evaluate import check_scorer  # noqa: E402
 from rnnpose.evaluation import split_loader  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
     build_refiner,
@@ -67,6 +68,7 @@ def run(cfg: DictConfig) -> list[Trajectories]:
     L.seed_everything(cfg.seed, workers=True)
     device = select_device(cfg.device)
     refiner = build_refiner(cfg, device)
+    check_scorer(refiner)
     refiners = [refiner, *beside_refiners(cfg, refiner)]
     datamodule = instantiate_datamodule(cfg.data, **trained_patch_settings(refiner, cfg.data))
     loader_of = split_loader(datamodule, cfg.split)

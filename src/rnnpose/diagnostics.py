@@ -225,8 +225,15 @@ def iteration_table(traj: Trajectories) -> str:
 
 
 def report(runs: Sequence[Trajectories], title: str = "") -> str:
-    """The Markdown report of `runs`: per refiner that iterates, `cycle_table` and `iteration_table`."""
+    """The Markdown report of `runs`: per refiner that iterates, `cycle_table` and `iteration_table`
+    (their "initial" column is the initial poses'); where none iterates, the initial poses' table."""
     parts = [f"# Per-iteration errors{': ' + title if title else ''}"]
+    if runs and all(traj.num_iterations == 0 for traj in runs):
+        parts += [f"## The initial poses ({runs[0].refiner}: no iteration, {len(runs[0].objects)} instances)",
+                  "Per object: median rotation error (deg) / lateral (mm) / depth, absolute (mm) / percent within "
+                  "0.1d, of the instances with an initial pose (the evaluation counts the others as missed). "
+                  "No refiner of this report iterates: add one with beside=[oracle] or refiner=classical.",
+                  cycle_table(runs[0])]
     for traj in runs:
         if traj.num_iterations == 0:
             continue

@@ -47,8 +47,21 @@ def results_refiner(cfg: DictConfig, device) -> tuple[Refiner, dict]:
         raise ValueError(f"results={cfg.results} scores a results file as it is; drop refiner={choice('refiner')}")
     if "init_poses" not in cfg.data:
         raise ValueError(f"results= needs a BOP dataset (data=lmo_sample or a BOP data config), not data={choice('data')}")
-    refiner = Refiner.identity(device, name=f"results:{Path(cfg.results).name}", scorer=build_scorer(cfg))
+    if build_scorer(cfg) is not None:
+        raise ValueError(f"results={cfg.results} scores the file's poses as they are: there is no refined pose for "
+                         f"scorer={choice('scorer')} to accept or reject; drop scorer= (to rescore the file's "
+                         "hypotheses and keep the best-scoring one, run rnnpose.refine refiner=identity "
+                         f"scorer={choice('scorer')} hypotheses=scored output=PATH, then evaluate results=PATH)")
+    refiner = Refiner.identity(device, name=f"results:{Path(cfg.results).name}")
     return refiner, {"init_poses": cfg.results}
+
+
+def check_scorer(refiner: Refiner) -> None:
+    """Fail where a scorer would accept or reject refinements of a refiner that refines nothing."""
+    if refiner.scorer is not None and refiner.loop is None:
+        raise ValueError(f"scorer={choice('scorer')} accepts or rejects refined poses, and refiner={refiner.name} "
+                         "refines none (its acceptance would count nothing): drop scorer=, or choose a refiner that "
+                         "refines (refiner=classical, oracle or learned)")
 
 
 def run(cfg: DictConfig) -> dict:
@@ -59,6 +72,7 @@ def run(cfg: DictConfig) -> dict:
         refiner, data = results_refiner(cfg, device)
     else:  # a trained network's data is cut with its patch settings
         refiner = build_refiner(cfg, device)
+        check_scorer(refiner)
         data = trained_patch_settings(refiner, cfg.data)
     datamodule = instantiate_datamodule(cfg.data, **data)
     output_dir = Path(cfg.paths.output_dir)

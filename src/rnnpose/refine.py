@@ -137,6 +137,10 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
              len(left_out), failed_csv)
     if refiner.scorer is not None:
         counts["accepted"] = accepted
+    if refiner.scorer is not None and refiner.loop is None:
+        log.info("the %s refiner refines nothing: the %s scorer scored the initial poses (the score column%s)",
+                 refiner.name, refiner.scorer.name, "; the best-scoring row kept" if hypotheses == "scored" else "")
+    elif refiner.scorer is not None:
         log.info("acceptance (%s scorer, margin %g): %d of %d refined poses accepted, the others kept their "
                  "initial pose", refiner.scorer.name, refiner.scorer.margin, accepted,
                  sum(len(todo) for todo in by_image.values()))
