@@ -125,8 +125,8 @@ class BopRefinementDataset(Dataset):
         T_gt = Pose.from_4x4(torch.from_numpy(inst.T_gt))
         has_init = self.noise is not None or inst.T_init is not None
         name = self.objects[inst.obj_index].name
-        problem = "" if has_init else (f"no initial pose: {self.init_poses} has no valid row for scene {inst.scene_id}, "
-                                       f"image {inst.im_id}, object {bop_object_id(name)}")
+        problem = "" if has_init else (f"no initial pose: {self.init_poses} has no valid row for scene "
+                                       f"{inst.scene_id}, image {inst.im_id}, object {bop_object_id(name)}")
         if self.noise is not None:
             generator = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
             T_init = perturb_pose(T_gt, self.noise, generator)

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import torch
 
-from rnnpose.objects import bop_object_name, load_bop_models, read_scene_camera, read_scene_gt
+from rnnpose.objects import BopFolder, bop_object_name, load_bop_models, read_scene_camera, read_scene_gt
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
 SCENE = "000002"
@@ -67,7 +67,7 @@ def main() -> None:
     renderer = PyrenderRenderer()
     tiles = []
     for im_id in chosen:
-        photo = cv2.cvtColor(cv2.imread(str(scene_dir / "rgb" / f"{im_id:06d}.png")), cv2.COLOR_BGR2RGB)
+        photo = BopFolder(args.sample).read_rgb(int(SCENE), im_id)  # names a missing or unreadable image
         H, W = photo.shape[:2]
         instances = gt[im_id]
         batch = [objects.get(bop_object_name(g.obj_id)) for g in instances]

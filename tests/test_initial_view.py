@@ -104,7 +104,8 @@ def test_every_failed_result_of_the_loop_carries_its_reason(lmo, monkeypatch):
 
     monkeypatch.setattr(rnnpose.Refiner, "_refine_patches", unusable)
     result = refiner.refine(rgb, K, est.T_m2c, "obj_000009")
-    assert result.failed and result.reason == "the pose could not be cropped (not finite, or the object behind the camera)"
+    assert result.failed
+    assert result.reason == "the pose could not be cropped (not finite, or the object behind the camera)"
 
 
 def _centimetre_mesh(lmo_sample, obj: int, tmp_path):
@@ -124,7 +125,7 @@ def test_a_centimetre_mesh_read_as_millimetres_is_a_failure_naming_the_units(lmo
     assert result.failed and result.reason.startswith("too small to refine at T_init: duck is ")
     assert (f"duck is 5.94 px across in the image (needs {MIN_SIDE_PX:g} px), 10.9 mm across at 1.02 m" in result.reason
             and "with 10 x its size (a mesh in centimetres read as millimetres) it would be" in result.reason
-            and "Are the mesh's units the ones given to add_object (units=)?" in result.reason)
+            and "Are the mesh's units the ones given (units= of add_object, or of rnnpose.refine)?" in result.reason)
     refiner.add_object("duck", _centimetre_mesh(lmo_sample, 9, tmp_path), units="cm")  # its true units
     assert not refiner.refine(rgb, K, est.T_m2c, "duck").failed
 

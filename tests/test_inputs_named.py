@@ -97,3 +97,4 @@ def test_diagnose_of_the_identity_alone_reports_the_initial_poses(tmp_path):
     text = (tmp_path / "iterations.md").read_text()
     assert "## The initial poses (identity: no iteration, 7 instances)" in text
     assert "| **mean** | 7 (0, 0) |" in text and "| object | n (failed, no initial pose) | initial |" in text
+    assert (tmp_path / "per_iteration.csv").read_text().splitlines()[0].endswith(",failed,reason")

@@ -58,3 +58,14 @@ def test_a_whole_scene_camera_file_as_the_camera_is_named(lmo_sample):
     with pytest.raises(ValueError, match=r"scene_camera.json: a whole scene_camera.json \(20 images\); give camera= "
                                          r"one entry of it"):
         read_camera(lmo_sample / "test" / "000002" / "scene_camera.json")
+
+
+def test_an_image_that_does_not_read_is_named(lmo_sample, tmp_path):
+    import rnnpose
+    from rnnpose.refine import refine_single
+
+    (tmp_path / "rgb.png").write_text("not a picture")
+    with pytest.raises(ValueError, match=r"image=.*rgb.png: cannot be read as an image \(cannot identify image file"):
+        refine_single(rnnpose.Refiner.identity(), tmp_path / "rgb.png", lmo_sample / "camera.json",
+                      lmo_sample / "models" / "obj_000009.ply", tmp_path / "pose.json", tmp_path / "out.json",
+                      units="mm")

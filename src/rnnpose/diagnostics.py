@@ -45,7 +45,8 @@ class Trajectories:
     not finite); cycle: `1 + L` ints, the rendering cycle of each column (0: the initial pose);
     objects: I names; scene_id, im_id: I ints; failed: I bool, the refinement failed (its result
     is the initial pose, counted wrong by the evaluation); missing: per object name, the instances
-    left out for want of an initial estimate (the evaluation counts them as missed).
+    left out for want of an initial estimate (the evaluation counts them as missed); reasons: I str,
+    why each failed instance failed ("" where it did not; None: not known).
     """
 
     refiner: str
@@ -56,6 +57,7 @@ class Trajectories:
     cycle: np.ndarray
     failed: np.ndarray
     missing: dict[str, int] = field(default_factory=dict)
+    reasons: np.ndarray | None = None
 
     @property
     def num_iterations(self) -> int:
@@ -112,7 +114,8 @@ def collect(refiners: Sequence[Refiner], loader: Iterable[Mapping[str, Tensor]],
         raise ValueError("the loader gave no instance with an initial pose")
     return [Trajectories(name, *(np.concatenate([p[k] for p in rows]) for k in ("objects", "scene_id", "im_id")),
                          {k: np.concatenate([p[k] for p in rows]) for k in ERRORS}, cycles[name],
-                         np.concatenate([p["failed"] for p in rows]), dict(missing))
+                         np.concatenate([p["failed"] for p in rows]), dict(missing),
+                         np.concatenate([p["reason"] for p in rows]))
             for name, rows in parts.items()]
 
 
@@ -125,9 +128,10 @@ def _refine(refiner: Refiner, batch: Mapping[str, Tensor], objects: ObjectBatch,
     counts = iterations_per_cycle(out)
     errors = trajectory_errors(objects, batch["T_init"], out.trajectory[:, :sum(counts)].cpu(), T_gt, trees)
     ids = {k: batch[k].numpy() if k in batch else np.full(B, -1) for k in ("scene_id", "im_id")}
-    problems = np.array([bool(p) for p in batch.get("init_problem", [""] * B)])  # not refined: counted failed
+    problems = list(batch.get("init_problem", [""] * B))  # not refined: counted failed
+    reasons = np.array([p or r or "" for p, r in zip(problems, out.reasons())], dtype=object)
     part = {"objects": np.array([m.name for m in objects.models]), **ids,
-            "failed": out.failed.cpu().numpy() | problems, **errors}
+            "failed": out.failed.cpu().numpy() | np.array([bool(p) for p in problems]), "reason": reasons, **errors}
     return part, np.repeat(np.arange(len(counts) + 1), [1, *counts])
 
 
@@ -247,11 +251,12 @@ def report(runs: Sequence[Trajectories], title: str = "") -> str:
     return "\n\n".join(parts) + "\n"
 
 
-INSTANCE_COLUMNS = ("refiner", "scene_id", "im_id", "object", "iteration", "cycle", *ERRORS, "failed")
+INSTANCE_COLUMNS = ("refiner", "scene_id", "im_id", "object", "iteration", "cycle", *ERRORS, "failed", "reason")
 
 
 def write_instances(path: str | Path, runs: Sequence[Trajectories]) -> Path:
-    """`per_iteration.csv`: one row per refiner, instance and iteration (INSTANCE_COLUMNS; depth signed)."""
+    """`per_iteration.csv`: one row per refiner, instance and iteration (INSTANCE_COLUMNS; depth
+    signed; a failed instance's reason)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
@@ -261,7 +266,8 @@ def write_instances(path: str | Path, runs: Sequence[Trajectories]) -> Path:
             for b, name in enumerate(traj.objects):
                 for i, k in enumerate(traj.cycle):
                     writer.writerow([traj.refiner, int(traj.scene_id[b]), int(traj.im_id[b]), name, i, int(k),
-                                     *(f"{traj.errors[e][b, i]:.6g}" for e in ERRORS), bool(traj.failed[b])])
+                                     *(f"{traj.errors[e][b, i]:.6g}" for e in ERRORS), bool(traj.failed[b]),
+                                     "" if traj.reasons is None else traj.reasons[b]])
     return path
 
 

@@ -158,7 +158,8 @@ def _log_failures(batch, objects, out: PatchRefinement, refined: Tensor) -> None
                     where["im_id"], objects.models[b].name, reasons[b])
 
 
-def _instance_rows(batch, objects, out: PatchRefinement, valid: Tensor, has_init: Tensor, refined: Tensor) -> list[dict]:
+def _instance_rows(batch, objects, out: PatchRefinement, valid: Tensor, has_init: Tensor,
+                   refined: Tensor) -> list[dict]:
     """One row per instance: an instance without an initial pose has no error figures; one that was
     not refined (its `init_problem`) or whose refinement failed has its reason."""
     T_gt, K = batch["T_gt"], batch["K"]
@@ -231,8 +232,8 @@ def evaluate_split(refiner: Refiner, datamodule, split: str, output_dir: str | P
                    instances: bool = True, figures: int = 8, extra: Mapping | None = None) -> tuple[Evaluation, dict]:
     """`evaluate` on a DataModule's `<split>_dataloader()`, with a progress bar; writes
     `metrics.json` (its record, plus `extra`, plus `left_out`, the DataModule's ground-truth
-    instances per object that it could not evaluate, where there are any), and with `instances` / `figures` `per_instance.csv`
-    and `overlays/<object>.png`, into `output_dir`. Returns (the evaluation, the record)."""
+    instances per object that it could not evaluate, where there are any), and with `instances` /
+    `figures` `per_instance.csv` and `overlays/<object>.png`, into `output_dir`. Returns (the evaluation, the record)."""
     loader_of = split_loader(datamodule, split)
     datamodule.setup("test")
     result = evaluate(refiner, loader_of(), datamodule.objects, instances=instances, figures=figures, progress=True)

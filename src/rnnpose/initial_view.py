@@ -87,4 +87,4 @@ def small_view_note(model: ObjectModel, view: InitialView) -> str | None:
 def _units_question(model: ObjectModel, view: InitialView) -> str:
     factor, mistake = next(((f, m) for f, m in UNIT_MISTAKES if view.side_px * f >= SMALL_SIDE_PX), UNIT_MISTAKES[-1])
     return (f"with {factor} x its size ({mistake}) it would be {view.side_px * factor:.3g} px across. Are the mesh's "
-            "units the ones given to add_object (units=)?")
+            "units the ones given (units= of add_object, or of rnnpose.refine)?")

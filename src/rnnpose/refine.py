@@ -132,8 +132,8 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
     counts = {"rows_read": results.rows_read, "rejected": len(results.rejected), "no_model": len(no_model),
               "not_in_dataset": len(outside), "refined": len(written), "failed": failed}
     log.info("%s: %d rows read, %d rejected, %d of objects without a model, %d not in the dataset, %d refined, "
-             "%d failed (left out); wrote %s; %d row(s) left out, each with its reason, in %s", init_poses, counts["rows_read"],
-             counts["rejected"], counts["no_model"], counts["not_in_dataset"], counts["refined"], failed, output,
+             "%d failed (left out); wrote %s; %d row(s) left out, each with its reason, in %s", init_poses,
+             counts["rows_read"], counts["rejected"], counts["no_model"], counts["not_in_dataset"], counts["refined"], failed, output,
              len(left_out), failed_csv)
     if refiner.scorer is not None:
         counts["accepted"] = accepted
@@ -303,7 +303,10 @@ def refine_single(refiner: Refiner, image: Path, camera: Path, mesh: Path, init:
     """Refine one pose; writes `output` (JSON) and `<output stem>_overlay.png` beside it."""
     output = Path(output)
     check_output(output)
-    rgb = np.asarray(Image.open(image).convert("RGB"))
+    try:
+        rgb = np.asarray(Image.open(image).convert("RGB"))
+    except OSError as err:  # missing, or not an image PIL reads
+        raise ValueError(f"image={image}: cannot be read as an image ({err})") from None
     K, size = read_camera(camera)
     check_image_size(rgb, K, size, image, camera)
     label = Path(mesh).stem

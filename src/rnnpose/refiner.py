@@ -92,8 +92,9 @@ class RefineResult:
     T_m2c: `4 x 4` float64 refined pose (metres; the initial pose where `failed`); failed: the
     refinement gave no usable estimate, and `reason` says why (None where it did not fail);
     trajectory: `(K N) x 4 x 4` the estimate after every iteration (`0 x 4 x 4` where the object
-    could not be seen at the initial pose, `rnnpose.initial_view`); T_init, K, label: what was refined. With a scorer: `accepted`, whether `T_m2c` is
-    the refined pose (else exactly `T_init`), and `score`, the scorer's value of `T_m2c` (None without).
+    could not be seen at the initial pose, `rnnpose.initial_view`); T_init, K, label: what was
+    refined. With a scorer: `accepted`, whether `T_m2c` is the refined pose (else exactly
+    `T_init`), and `score`, the scorer's value of `T_m2c` (None without).
     """
 
     T_m2c: np.ndarray
@@ -314,13 +315,12 @@ class Refiner:
             reasons = out.reasons()
             for j, b in enumerate(seen):
                 results[b] = RefineResult(
-                    T_m2c=T_m2c[j].numpy(), failed=bool(out.failed[j]), trajectory=out.trajectory[j].double().cpu().numpy(),
-                    T_init=T0[b].numpy(), K=np.asarray(Ks[b], dtype=np.float64), label=labels[b],
+                    T_m2c=T_m2c[j].numpy(), failed=bool(out.failed[j]),
+                    trajectory=out.trajectory[j].double().cpu().numpy(), T_init=T0[b].numpy(), K=np.asarray(Ks[b], dtype=np.float64), label=labels[b],
                     object=objects[int(obj_index[b])], accepted=None if out.accepted is None else bool(out.accepted[j]),
                     score=None if out.score is None else float(out.score[j]), reason=reasons[j])
         for b, problem in enumerate(problems):
-            if problem is not None:
-                log.warning("%s: refinement failed: %s", labels[b], problem)
+            if problem is not None:  # returned with its reason (the callers log it)
                 results[b] = RefineResult(T_m2c=T0[b].numpy(), failed=True, trajectory=np.zeros((0, 4, 4)),
                                           T_init=T0[b].numpy(), K=np.asarray(Ks[b], dtype=np.float64),
                                           label=labels[b], object=objects[int(obj_index[b])], reason=problem)
