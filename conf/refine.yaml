@@ -20,7 +20,8 @@ renderer:
 
 task_name: refine
 seed: 0
-output: null                       # BOP mode: the results CSV to write; single mode: the pose JSON
+output: null                       # BOP mode: the results CSV to write (and <stem>.failed.csv beside it: the
+                                   #   rows left out, each with its reason); single mode: the pose JSON
 hypotheses: best                   # BOP mode: best (highest score per image and object), all rows, or
                                    #   scored (all rows refined, the best-scoring pose kept; needs scorer=)
 patch_size: null                   # the observed patch around the initial pose; null: the checkpoint's
