@@ -215,3 +215,25 @@ def test_the_evaluation_counts_an_unseen_initial_pose_wrong_with_its_reason(lmo,
     assert row["failed"] and row["reason"].startswith("not on the image at T_init: 0% of obj_000009's points")
     assert row["add_s_init"] != "" and row["add_s"] == ""  # it had a pose, it was not refined
     assert result.metrics["mean"]["count"] == 150 and result.metrics["mean"]["add_s_0.1d"] == 0
+
+
+def test_a_transposed_k_through_the_api_is_named(lmo):
+    rgb, K, est = _duck(lmo)
+    with pytest.raises(ValueError, match=r"K of obj_000009: its last row is .* not \[0, 0, 1\]: is it transposed"):
+        rnnpose.Refiner.identity().use_objects(lmo[1]).refine(rgb, K.T, est.T_m2c, "obj_000009")
+
+
+def test_a_millimetre_mesh_read_as_centimetres_is_named(lmo, lmo_sample, caplog):
+    """10 x too large: over half the image at its pose (the sample's objects span at most 238 px of
+    640), far beyond the image where it is nearer."""
+    rgb, K, est = _duck(lmo)
+    refiner = rnnpose.Refiner.identity()
+    refiner.add_object("duck", lmo_sample / "models" / "obj_000009.ply", units="cm")
+    with caplog.at_level(logging.WARNING, logger="rnnpose.refiner"):
+        result = refiner.refine(rgb, K, est.T_m2c, "duck")
+    assert not result.failed and "duck spans 580.7 px at T_init, over half the 640 x 480 image" in caplog.text
+    assert "with a tenth of its size (a mesh in millimetres read as centimetres) it would be 58.3 px" in caplog.text
+    near = est.T_m2c.copy()
+    near[:3, 3] *= 0.4
+    result = refiner.refine(rgb, K, near, "duck")
+    assert result.failed and result.reason.startswith("too large to refine at T_init: duck spans ")

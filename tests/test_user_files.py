@@ -69,3 +69,15 @@ def test_an_image_that_does_not_read_is_named(lmo_sample, tmp_path):
         refine_single(rnnpose.Refiner.identity(), tmp_path / "rgb.png", lmo_sample / "camera.json",
                       lmo_sample / "models" / "obj_000009.ply", tmp_path / "pose.json", tmp_path / "out.json",
                       units="mm")
+
+
+def test_a_transposed_cam_k_is_named(lmo_sample, tmp_path):
+    scene = json.loads((lmo_sample / "test" / "000002" / "scene_camera.json").read_text())
+    K = np.asarray(scene["3"]["cam_K"]).reshape(3, 3)
+    (tmp_path / "scene_camera.json").write_text(json.dumps({"3": {"cam_K": K.T.ravel().tolist()}}))
+    with pytest.raises(ValueError, match=r"scene_camera.json: image 3's cam_K: its last row is \[325.26.*, 242.04.*, "
+                                         r"1.0\], not \[0, 0, 1\]: is it transposed\?"):
+        read_scene_camera(tmp_path / "scene_camera.json")
+    (tmp_path / "entry.json").write_text(json.dumps({"cam_K": K.T.ravel().tolist()}))
+    with pytest.raises(ValueError, match=r"entry.json: cam_K: its last row is"):
+        read_camera(tmp_path / "entry.json")

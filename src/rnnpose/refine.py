@@ -41,6 +41,7 @@ from PIL import Image  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
+from rnnpose.geometry import checked_K  # noqa: E402
 from rnnpose.hydra_utils import build_refiner, select_device  # noqa: E402
 from rnnpose.objects import (  # noqa: E402
     BopEstimate,
@@ -251,12 +252,12 @@ def read_camera(path: Path) -> tuple[np.ndarray, tuple[int, int] | None]:
         raise ValueError(f"{path}: not a BOP camera file (a JSON object with fx, fy, cx, cy or cam_K)")
     size = (int(data["width"]), int(data["height"])) if "width" in data and "height" in data else None
     if "cam_K" in data:
-        return np.asarray(data["cam_K"], dtype=np.float64).reshape(3, 3), size
+        return checked_K(np.asarray(data["cam_K"], dtype=np.float64).reshape(3, 3), f"{path}: cam_K"), size
     try:
         K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], dtype=np.float64)
     except KeyError as err:
         raise ValueError(f"{path}: not a BOP camera file (needs fx, fy, cx, cy or cam_K; missing {err})") from None
-    return K, size
+    return checked_K(K, str(path)), size
 
 
 def read_init_pose(path: Path) -> np.ndarray:

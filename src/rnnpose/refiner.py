@@ -25,7 +25,7 @@ import trimesh
 from torch import Tensor
 
 from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict
-from rnnpose.geometry import Camera, Pose
+from rnnpose.geometry import Camera, Pose, checked_K
 from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
 from rnnpose.initial_view import initial_view, small_view_note, view_problem
 from rnnpose.models.classical_flow import DISField
@@ -281,6 +281,7 @@ class Refiner:
         objects = self.objects
         obj_index = torch.tensor([objects.index(label) for label in labels])
         T0 = torch.stack([_pose_matrix(T, f"T_init of {label}") for T, label in zip(T_inits, labels)])
+        Ks = [checked_K(K, f"K of {label}") for K, label in zip(Ks, labels)]
         frames = [as_uint8_frame(rgb) for rgb in images]
         problems: list[str | None] = []
         patches, patch_K = [], []

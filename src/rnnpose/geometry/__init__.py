@@ -1,6 +1,6 @@
 """Rigid-body geometry: SE(3), poses, cameras, correspondence fields, crops, pose noise."""
 
-from .camera import Camera
+from .camera import Camera, checked_K
 from .crops import crop_affine, crop_camera, crop_image, zoom_in_window
 from .fields import field_to_flow, flow_to_field, ground_truth_flow, pixel_grid, pose_induced_field
 from .perturb import DEEPIM_TRAIN, LMO_COARSE, PAPER_ROBUST, NoiseMixture, PoseNoise, perturb_pose, sample_pose_noise
@@ -21,6 +21,7 @@ from .wrapper import TensorWrapper
 
 __all__ = [
     "Camera",
+    "checked_K",
     "Pose",
     "TensorWrapper",
     "crop_affine",

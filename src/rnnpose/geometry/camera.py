@@ -19,7 +19,25 @@ from torch import Tensor
 from .fields import pixel_grid
 from .wrapper import TensorWrapper
 
-__all__ = ["Camera"]
+__all__ = ["Camera", "checked_K"]
+
+
+def checked_K(K, what: str = "K"):
+    """`K` (array-like) as a float64 numpy 3 x 3 pinhole matrix `[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`;
+    ValueError naming `what` where it is not one (a transposed K has its last row `cx, cy, 1`)."""
+    import numpy as np
+
+    K = np.asarray(K.detach().cpu() if isinstance(K, Tensor) else K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"{what} must be a 3 x 3 intrinsics matrix, got shape {K.shape}")
+    if not np.isfinite(K).all():
+        raise ValueError(f"{what} is not finite: {K.tolist()}")
+    if not np.allclose(K[2], (0, 0, 1)):
+        raise ValueError(f"{what}: its last row is {K[2].tolist()}, not [0, 0, 1]: is it transposed? (K is "
+                         "[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]; BOP's cam_K lists it row by row)")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"{what}: focal lengths fx = {K[0, 0]:.4g}, fy = {K[1, 1]:.4g} must be positive (pixels)")
+    return K
 
 
 def _as_pair(value, like: Tensor) -> Tensor:

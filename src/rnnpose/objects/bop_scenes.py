@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rnnpose.geometry.camera import checked_K
 from rnnpose.objects.bop import MM_TO_M
 from rnnpose.objects.files import USER_TEXT_ENCODING, read_json
 from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M
@@ -83,7 +84,8 @@ def read_scene_gt(path: str | Path) -> dict[int, list[GtInstance]]:
 def read_scene_camera(path: str | Path) -> dict[int, np.ndarray]:
     """Intrinsics of one scene keyed by image id: 3 x 3 float64 (OpenCV, pixels)."""
     data = read_json(path, "BOP scene_camera.json")
-    return {int(im_id): np.asarray(c["cam_K"], dtype=np.float64).reshape(3, 3) for im_id, c in data.items()}
+    return {int(im_id): checked_K(np.asarray(c["cam_K"], dtype=np.float64).reshape(3, 3),
+                                  f"{path}: image {im_id}'s cam_K") for im_id, c in data.items()}
 
 
 def read_test_targets(path: str | Path) -> list[BopTarget]:
