@@ -98,3 +98,36 @@ def test_diagnose_of_the_identity_alone_reports_the_initial_poses(tmp_path):
     assert "## The initial poses (identity: no iteration, 7 instances)" in text
     assert "| **mean** | 7 (0, 0) |" in text and "| object | n (failed, no initial pose) | initial |" in text
     assert (tmp_path / "per_iteration.csv").read_text().splitlines()[0].endswith(",failed,reason")
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["units=cm"], r"units=: BOP mode does not read it \(single mode \(with image=, camera=, mesh=, init=\) does\); "
+                   r"drop it"),
+    (["image=rgb.png", "camera=c.json", "mesh=m.ply", "init=p.json", "hypotheses=all", "data.num_points=64"],
+     r"hypotheses=, data.num_points=: single mode \(image=, camera=, mesh=, init=\) does not read them \(BOP mode "
+     r"does\); drop them"),
+])
+def test_refine_refuses_a_setting_its_mode_would_ignore(overrides, message, tmp_path):
+    from rnnpose.refine import run
+
+    with composed("refine", ["refiner=identity", f"output={tmp_path / 'out.csv'}", *overrides], tmp_path) as cfg:
+        with pytest.raises(ValueError, match=message):
+            run(cfg)
+
+
+def test_evaluate_refuses_results_beside_init_poses(lmo_sample, tmp_path):
+    from rnnpose.evaluate import run
+
+    with composed("evaluate", ["data=lmo_sample", f"data.root={lmo_sample}", f"results={COARSE}",
+                               "data.init_poses=init_poses/megapose_lmo-test.csv"], tmp_path) as cfg:
+        with pytest.raises(ValueError, match=r"results=init_poses/coarse_lmo-test.csv and data.init_poses=init_poses/"
+                                             r"megapose_lmo-test.csv: results= is the file scored"):
+            run(cfg)
+
+
+def test_add_object_refuses_units_for_an_object_model():
+    from rnnpose.objects import builtin_objects
+
+    with pytest.raises(ValueError, match=r"add_object\('duck', ObjectModel, units='mm'\): an ObjectModel is in metres "
+                                         r"already, units= would be ignored"):
+        rnnpose.Refiner.identity().add_object("duck", builtin_objects(num_points=64).get("duck"), units="mm")

@@ -45,6 +45,9 @@ def results_refiner(cfg: DictConfig, device) -> tuple[Refiner, dict]:
     data setting that reads them."""
     if overridden("refiner") and choice("refiner") != "identity":
         raise ValueError(f"results={cfg.results} scores a results file as it is; drop refiner={choice('refiner')}")
+    if overridden("data.init_poses"):
+        raise ValueError(f"results={cfg.results} and data.init_poses={cfg.data.init_poses}: results= is the file "
+                         "scored (it takes data.init_poses' place); give one of them")
     if "init_poses" not in cfg.data:
         raise ValueError(f"results= needs a BOP dataset (data=lmo_sample or a BOP data config), not data={choice('data')}")
     if build_scorer(cfg) is not None:

@@ -54,6 +54,15 @@ def overridden(key: str) -> bool:
     return any(o.split("=", 1)[0].lstrip("+~") == key for o in HydraConfig.get().overrides.task)
 
 
+def overridden_keys(*keys: str) -> list[str]:
+    """The keys this run's command line sets that are one of `keys` or under one (`data` ->
+    `data.root`), as written."""
+    if not HydraConfig.initialized():
+        return []
+    given = [o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task]
+    return [g for g in given if any(g == k or g.startswith(k + ".") for k in keys)]
+
+
 def instantiate_datamodule(cfg: DictConfig, **settings):
     """The DataModule of a `data/` config, with `settings` in place of its keys of the same names;
     keys listed in `_inputs_` (e.g. `models_dir`) feed the config's interpolations and are not

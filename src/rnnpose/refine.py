@@ -42,7 +42,7 @@ from tqdm import tqdm  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
 from rnnpose.geometry import checked_K  # noqa: E402
-from rnnpose.hydra_utils import build_refiner, select_device  # noqa: E402
+from rnnpose.hydra_utils import build_refiner, overridden_keys, select_device  # noqa: E402
 from rnnpose.objects import (  # noqa: E402
     BopEstimate,
     BopFolder,
@@ -134,8 +134,8 @@ def refine_bop(refiner: Refiner, folder: BopFolder, init_poses: Path, output: Pa
               "not_in_dataset": len(outside), "refined": len(written), "failed": failed}
     log.info("%s: %d rows read, %d rejected, %d of objects without a model, %d not in the dataset, %d refined, "
              "%d failed (left out); wrote %s; %d row(s) left out, each with its reason, in %s", init_poses,
-             counts["rows_read"], counts["rejected"], counts["no_model"], counts["not_in_dataset"], counts["refined"], failed, output,
-             len(left_out), failed_csv)
+             counts["rows_read"], counts["rejected"], counts["no_model"], counts["not_in_dataset"], counts["refined"],
+             failed, output, len(left_out), failed_csv)
     if refiner.scorer is not None:
         counts["accepted"] = accepted
     if refiner.scorer is not None and refiner.loop is None:
@@ -341,8 +341,10 @@ def run(cfg: DictConfig):
         if any(v is None for v in single):
             raise ValueError("single mode needs image=, camera=, mesh= and init= (got "
                              + ", ".join(f"{k}={v}" for k, v in zip(("image", "camera", "mesh", "init"), single)) + ")")
+        _refuse_ignored(BOP_SETTINGS, "single mode (image=, camera=, mesh=, init=)", "BOP mode")
         T_gt = read_init_pose(Path(cfg.gt)) if cfg.get("gt") else None
         return refine_single(refiner, *(Path(v) for v in single), Path(cfg.output), units=cfg.units, T_gt=T_gt)
+    _refuse_ignored(SINGLE_SETTINGS, "BOP mode", "single mode (with image=, camera=, mesh=, init=)")
     data = cfg.data
     if "init_poses" not in data or "root" not in data:
         raise ValueError("BOP mode needs a BOP data config (data=lmo_sample, or data.root=... for another "
@@ -353,6 +355,18 @@ def run(cfg: DictConfig):
     refiner.use_objects(folder.objects(data.num_points))
     return refine_bop(refiner, folder, init_poses, Path(cfg.output), hypotheses=cfg.hypotheses,
                       batch_size=data.batch_size)
+
+
+SINGLE_SETTINGS = ("units", "gt")  # what only single mode reads
+BOP_SETTINGS = ("hypotheses", "data")  # and only BOP mode
+
+
+def _refuse_ignored(keys: tuple[str, ...], mode: str, other: str) -> None:
+    """Fail, naming them, where the command line sets keys this mode would ignore."""
+    given = overridden_keys(*keys)
+    if given:
+        it = "it" if len(given) == 1 else "them"
+        raise ValueError(f"{', '.join(f'{k}=' for k in given)}: {mode} does not read {it} ({other} does); drop {it}")
 
 
 @hydra.main(version_base="1.3", config_path="pkg://rnnpose.conf", config_name="refine")

@@ -219,6 +219,9 @@ class Refiner:
         Its features are computed on its first refinement and kept."""
         if not isinstance(mesh, ObjectModel) and units is None:
             raise ValueError(f"add_object({label!r}, ...): give the mesh's units, 'm', 'cm' or 'mm' (BOP models: 'mm')")
+        if isinstance(mesh, ObjectModel) and units is not None:
+            raise ValueError(f"add_object({label!r}, ObjectModel, units={units!r}): an ObjectModel is in metres "
+                             "already, units= would be ignored; drop it (or give the mesh file)")
         if isinstance(mesh, ObjectModel):
             model = mesh if mesh.name == label else ObjectModel(label, mesh.mesh, mesh.points, mesh.diameter,
                                                                mesh.symmetric, mesh.symmetries, mesh.eval_points)
@@ -317,13 +320,13 @@ class Refiner:
             for j, b in enumerate(seen):
                 results[b] = RefineResult(
                     T_m2c=T_m2c[j].numpy(), failed=bool(out.failed[j]),
-                    trajectory=out.trajectory[j].double().cpu().numpy(), T_init=T0[b].numpy(), K=np.asarray(Ks[b], dtype=np.float64), label=labels[b],
+                    trajectory=out.trajectory[j].double().cpu().numpy(), T_init=T0[b].numpy(), K=Ks[b], label=labels[b],
                     object=objects[int(obj_index[b])], accepted=None if out.accepted is None else bool(out.accepted[j]),
                     score=None if out.score is None else float(out.score[j]), reason=reasons[j])
         for b, problem in enumerate(problems):
             if problem is not None:  # returned with its reason (the callers log it)
                 results[b] = RefineResult(T_m2c=T0[b].numpy(), failed=True, trajectory=np.zeros((0, 4, 4)),
-                                          T_init=T0[b].numpy(), K=np.asarray(Ks[b], dtype=np.float64),
+                                          T_init=T0[b].numpy(), K=Ks[b],
                                           label=labels[b], object=objects[int(obj_index[b])], reason=problem)
         return results
 
