@@ -233,7 +233,8 @@ def evaluate_split(refiner: Refiner, datamodule, split: str, output_dir: str | P
     """`evaluate` on a DataModule's `<split>_dataloader()`, with a progress bar; writes
     `metrics.json` (its record, plus `extra`, plus `left_out`, the DataModule's ground-truth
     instances per object that it could not evaluate, where there are any), and with `instances` /
-    `figures` `per_instance.csv` and `overlays/<object>.png`, into `output_dir`. Returns (the evaluation, the record)."""
+    `figures` `per_instance.csv` and `overlays/<object>.png`, into `output_dir`. Returns (the
+    evaluation, the record)."""
     loader_of = split_loader(datamodule, split)
     datamodule.setup("test")
     result = evaluate(refiner, loader_of(), datamodule.objects, instances=instances, figures=figures, progress=True)

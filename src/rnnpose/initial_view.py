@@ -84,7 +84,7 @@ def view_problem(model: ObjectModel, view: InitialView, K: Tensor | np.ndarray) 
     if view.side_px < MIN_SIDE_PX:
         return (f"too small to refine at T_init: {model.name} is {view.side_px:.3g} px across in the image (needs "
                 f"{MIN_SIDE_PX:g} px), {model.diameter * 1e3:.3g} mm across at {view.distance:.3g} m: "
-                f"{_units_question(model, view)}")
+                f"{_units_question(view)}")
     if view.side_px > MAX_SIDE * max(w, h):
         return (f"too large to refine at T_init: {model.name} spans {view.side_px:.4g} px of the {w} x {h} image, "
                 f"{model.diameter * 1e3:.4g} mm across at {view.distance:.3g} m: {_too_large_question(view)}")
@@ -96,7 +96,7 @@ def small_view_note(model: ObjectModel, view: InitialView) -> str | None:
     if MIN_SIDE_PX <= view.side_px < SMALL_SIDE_PX:
         return (f"{model.name} is {view.side_px:.3g} px across at T_init ({model.diameter * 1e3:.3g} mm across at "
                 f"{view.distance:.3g} m): refined, but an object this small in the image cannot be told from a mesh "
-                f"in the wrong units: {_units_question(model, view)}")
+                f"in the wrong units: {_units_question(view)}")
     if view.side_px > LARGE_SIDE * max(view.size):
         return (f"{model.name} spans {view.side_px:.4g} px at T_init, over half the {view.size[0]} x {view.size[1]} "
                 f"image ({model.diameter * 1e3:.4g} mm across at {view.distance:.3g} m): refined, but a close-up "
@@ -104,14 +104,16 @@ def small_view_note(model: ObjectModel, view: InitialView) -> str | None:
     return None
 
 
-def _units_question(model: ObjectModel, view: InitialView) -> str:
+UNITS_QUESTION = "Are the mesh's units the ones given (units= of add_object, or of rnnpose.refine)?"
+
+
+def _units_question(view: InitialView) -> str:
     factor, mistake = next(((f, m) for f, m in UNIT_MISTAKES if view.side_if_scaled[f] >= SMALL_SIDE_PX),
                            UNIT_MISTAKES[-1])
-    return (f"with {factor} x its size ({mistake}) it would be {view.side_if_scaled[factor]:.3g} px across. Are the mesh's "
-            "units the ones given (units= of add_object, or of rnnpose.refine)?")
+    size = view.side_if_scaled[factor]
+    return f"with {factor} x its size ({mistake}) it would be {size:.3g} px across. {UNITS_QUESTION}"
 
 
 def _too_large_question(view: InitialView) -> str:
     return (f"with a tenth of its size (a mesh in millimetres read as centimetres) it would be "
-            f"{view.side_if_scaled[0.1]:.3g} px across. Are the mesh's units the ones given (units= of add_object, or of "
-            "rnnpose.refine)?")
+            f"{view.side_if_scaled[0.1]:.3g} px across. {UNITS_QUESTION}")
