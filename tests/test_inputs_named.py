@@ -101,11 +101,10 @@ def test_diagnose_of_the_identity_alone_reports_the_initial_poses(tmp_path):
 
 
 @pytest.mark.parametrize(("overrides", "message"), [
-    (["units=cm"], r"units=: BOP mode does not read it \(single mode \(with image=, camera=, mesh=, init=\) does\); "
-                   r"drop it"),
+    (["units=cm"], r"units=: BOP mode does not read it, single mode \(image=, camera=, mesh=, init=\) does; drop it"),
     (["image=rgb.png", "camera=c.json", "mesh=m.ply", "init=p.json", "hypotheses=all", "data.num_points=64"],
-     r"hypotheses=, data.num_points=: single mode \(image=, camera=, mesh=, init=\) does not read them \(BOP mode "
-     r"does\); drop them"),
+     r"hypotheses=, data.num_points=: single mode \(image=, camera=, mesh=, init=\) does not read them, BOP mode "
+     r"does; drop them"),
 ])
 def test_refine_refuses_a_setting_its_mode_would_ignore(overrides, message, tmp_path):
     from rnnpose.refine import run

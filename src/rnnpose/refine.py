@@ -344,7 +344,7 @@ def run(cfg: DictConfig):
         _refuse_ignored(BOP_SETTINGS, "single mode (image=, camera=, mesh=, init=)", "BOP mode")
         T_gt = read_init_pose(Path(cfg.gt)) if cfg.get("gt") else None
         return refine_single(refiner, *(Path(v) for v in single), Path(cfg.output), units=cfg.units, T_gt=T_gt)
-    _refuse_ignored(SINGLE_SETTINGS, "BOP mode", "single mode (with image=, camera=, mesh=, init=)")
+    _refuse_ignored(SINGLE_SETTINGS, "BOP mode", "single mode (image=, camera=, mesh=, init=)")
     data = cfg.data
     if "init_poses" not in data or "root" not in data:
         raise ValueError("BOP mode needs a BOP data config (data=lmo_sample, or data.root=... for another "
@@ -366,7 +366,7 @@ def _refuse_ignored(keys: tuple[str, ...], mode: str, other: str) -> None:
     given = overridden_keys(*keys)
     if given:
         it = "it" if len(given) == 1 else "them"
-        raise ValueError(f"{', '.join(f'{k}=' for k in given)}: {mode} does not read {it} ({other} does); drop {it}")
+        raise ValueError(f"{', '.join(f'{k}=' for k in given)}: {mode} does not read {it}, {other} does; drop {it}")
 
 
 @hydra.main(version_base="1.3", config_path="pkg://rnnpose.conf", config_name="refine")
