@@ -11,6 +11,7 @@ disturbed with a `PoseNoise` (the paper's robustness protocol).
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from torch.utils.data import DataLoader, Dataset
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
 from rnnpose.geometry.perturb import PoseNoise, perturb_pose
+from rnnpose.initial_view import initial_view, small_view_note, view_problem
 from rnnpose.objects import BopFolder, ObjectRegistry, bop_object_id, bop_object_name, match_estimates, read_bop_results
 from rnnpose.objects.model import DEFAULT_NUM_POINTS
 
@@ -44,8 +46,10 @@ class _Instance:
     T_init: np.ndarray | None
 
 
-def scan_split(split_dir: Path, objects: ObjectRegistry, scene_ids=None) -> list[tuple[int, int, Path, np.ndarray, int, np.ndarray]]:
-    """Every annotated instance of a known object: (scene, image, rgb path, K, obj_index, T_gt)."""
+def scan_split(split_dir: Path, objects: ObjectRegistry, scene_ids=None, left_out: Counter | None = None
+               ) -> list[tuple[int, int, Path, np.ndarray, int, np.ndarray]]:
+    """Every annotated instance of a known object: (scene, image, rgb path, K, obj_index, T_gt);
+    `left_out` counts, per BOP object id, the instances of objects `objects` does not have."""
     split_dir = Path(split_dir)
     folder = BopFolder(split_dir.parent, split_dir.name)
     scenes = folder.scene_ids()
@@ -62,6 +66,8 @@ def scan_split(split_dir: Path, objects: ObjectRegistry, scene_ids=None) -> list
                 name = bop_object_name(inst.obj_id)
                 if name in names:
                     rows.append((scene_id, im_id, rgb, K, objects.index(name), inst.T_m2c))
+                elif left_out is not None:
+                    left_out[inst.obj_id] += 1
     return rows
 
 
@@ -77,16 +83,29 @@ class BopRefinementDataset(Dataset):
         patch_size, patch_padding: the observed patch around the initial pose.
         scene_ids: restrict to these scenes.
         seed: base seed of the noise.
+        models_source: where `objects` were read (named where a ground-truth object has no model).
+
+    The instances of an object `objects` does not have are left out, named in a warning and
+    counted in `left_out` (`{object name: instances}`). A sample's `init_problem` says why its
+    initial pose is not refined ("" where it is): none in `init_poses`, not usable, or the object
+    cannot be seen at it (`rnnpose.initial_view`); the evaluation counts such an instance wrong.
     """
 
     def __init__(self, split_dir: str | Path, objects: ObjectRegistry, init_poses: str | Path | None = None,
                  noise: PoseNoise | None = None, patch_size: int = PATCH_SIZE, patch_padding: float = PATCH_PADDING,
-                 scene_ids=None, seed: int = 0) -> None:
+                 scene_ids=None, seed: int = 0, models_source: str = "the object registry") -> None:
         if (init_poses is None) == (noise is None):
             raise ValueError("give exactly one source of initial poses: init_poses (a results CSV) or noise")
         self.objects, self.noise, self.seed = objects, noise, int(seed)
         self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
-        rows = scan_split(Path(split_dir), objects, scene_ids)
+        left_out: Counter = Counter()
+        rows = scan_split(Path(split_dir), objects, scene_ids, left_out)
+        self.left_out = {bop_object_name(obj_id): n for obj_id, n in sorted(left_out.items())}
+        for name, n in self.left_out.items():
+            log.warning("%s: %d ground-truth instance(s) of %s (object %d) are NOT evaluated: %s has no model of it "
+                        "(add its entry and model to evaluate them)", split_dir, n, name, bop_object_id(name),
+                        models_source)
+        self.init_poses = None if init_poses is None else Path(init_poses)
         keys = [(scene_id, im_id, bop_object_id(objects[obj_index].name)) for scene_id, im_id, _, _, obj_index, _ in rows]
         estimates = {}
         if init_poses is not None:  # rejected rows are dropped first: an instance's valid hypothesis wins
@@ -105,6 +124,9 @@ class BopRefinementDataset(Dataset):
         inst = self.instances[index]
         T_gt = Pose.from_4x4(torch.from_numpy(inst.T_gt))
         has_init = self.noise is not None or inst.T_init is not None
+        name = self.objects[inst.obj_index].name
+        problem = "" if has_init else (f"no initial pose: {self.init_poses} has no valid row for scene "
+                                       f"{inst.scene_id}, image {inst.im_id}, object {bop_object_id(name)}")
         if self.noise is not None:
             generator = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
             T_init = perturb_pose(T_gt, self.noise, generator)
@@ -116,13 +138,22 @@ class BopRefinementDataset(Dataset):
             raise ValueError(f"cannot read {inst.rgb}: {error}") from error
         image_t = torch.from_numpy(image).permute(2, 0, 1)[None].double()  # 1 x 3 x H x W
         camera = Camera.from_K(torch.from_numpy(inst.K), (image.shape[1], image.shape[0]))
-        points = self.objects[inst.obj_index].points.double()[None]
+        model = self.objects[inst.obj_index]
+        points = model.points.double()[None]
+        if has_init:
+            view = initial_view(model, T_init.matrix(), inst.K, (image.shape[1], image.shape[0]))
+            problem = view_problem(model, view, inst.K) or ""
+            note = small_view_note(model, view)
+            if problem or note:
+                log.warning("scene %d, image %d, %s: %s", inst.scene_id, inst.im_id, name,
+                            f"{problem}; counted wrong" if problem else note)
         try:
             patch, patch_camera, _ = observed_patch(image_t, camera, T_init.unsqueeze(0), points, self.patch_size,
                                                     self.patch_padding)
         except ValueError as error:  # an estimate that cannot be cropped (behind the camera): a missed instance
             log.warning("scene %d, image %d, %s: initial pose not usable (%s); counted as missed", inst.scene_id,
-                        inst.im_id, self.objects[inst.obj_index].name, error)
+                        inst.im_id, name, error)
+            problem = f"initial pose not usable: {error}"
             has_init, T_init = False, Pose.from_4x4(torch.from_numpy(_MISSING_INIT))
             patch, patch_camera, _ = observed_patch(image_t, camera, T_init.unsqueeze(0), points, self.patch_size,
                                                     self.patch_padding)
@@ -133,6 +164,7 @@ class BopRefinementDataset(Dataset):
             "T_gt": T_gt.matrix().float(),
             "obj_index": torch.tensor(inst.obj_index, dtype=torch.long),
             "has_init": torch.tensor(has_init),
+            "init_problem": problem,
             "scene_id": torch.tensor(inst.scene_id),
             "im_id": torch.tensor(inst.im_id),
         }
@@ -167,7 +199,9 @@ class BopDataModule(L.LightningDataModule):
         self.objects = folder.objects(num_points)
         csv = None if init_poses is None else folder.file(init_poses)
         self.dataset = BopRefinementDataset(folder.split_dir, self.objects, csv, None if csv else eval_noise,
-                                            patch_size, patch_padding, scene_ids, seed)
+                                            patch_size, patch_padding, scene_ids, seed,
+                                            models_source=str(folder.root / models_dir / "models_info.json"))
+        self.left_out = self.dataset.left_out  # {object name: ground-truth instances not evaluated}
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.patch_size, self.patch_padding = self.dataset.patch_size, self.dataset.patch_padding
 
