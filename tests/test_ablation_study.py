@@ -46,7 +46,7 @@ def test_study_config_is_budgeted_by_steps_over_every_ablation_and_two_seeds():
     assert OmegaConf.select(job, "hydra.sweep.subdir") == "no_rect_seed1"
 
 
-@pytest.mark.parametrize("launcher, batch", [("local", 1), ("slurm", 16)])
+@pytest.mark.parametrize("launcher, batch", [("local", 1), ("slurm", None)])  # SLURM: one array of all jobs
 def test_study_launches_as_many_jobs_at_once_as_the_launcher_runs(launcher, batch):
     cfg = _hydra_config(["+experiment=ablation_study", f"hydra/launcher={launcher}"])
     assert cfg.hydra.sweeper.max_batch_size == batch

@@ -14,6 +14,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
+import rnnpose.conf
 from hydra_helpers import REPO, TINY, composed, group_options
 from rnnpose.ablation import apply_ablations
 from rnnpose.geometry.perturb import LMO_COARSE, NoiseMixture, PoseNoise
@@ -241,6 +242,37 @@ def test_module_rejects_omegaconf_config(tmp_path):
         factory = instantiate(cfg.module, _partial_=True)
         with pytest.raises(TypeError, match="plain dict"):
             factory(net=instantiate(cfg.model), loss=instantiate(cfg.loss), config=cfg)
+
+
+def _slurm_request(tmp_path, *overrides) -> dict:
+    """The resources hydra/launcher=slurm asks for with `overrides`, resolved."""
+    with composed("train", ["hydra/launcher=slurm", *overrides], tmp_path):
+        from hydra.core.hydra_config import HydraConfig
+
+        launcher = HydraConfig.get().launcher
+        return {key: launcher[key] for key in ("nodes", "tasks_per_node", "gpus_per_node", "cpus_per_task", "mem_gb")}
+
+
+@pytest.mark.parametrize("accelerator, gpus", [(None, 4), ("gpu", 4), ("cpu", None)])
+def test_slurm_request_follows_the_trainer(accelerator, gpus, tmp_path, monkeypatch):
+    """trainer=ddp on 4 devices: 4 tasks a node, a GPU each unless the trainer runs on the CPU
+    (`auto` asks for GPUs where no cluster answers, as here); CPUs from the data workers."""
+    monkeypatch.setattr(rnnpose.conf, "cluster_has_gpus", lambda: None)
+    extra = [f"trainer.accelerator={accelerator}"] if accelerator else []
+    launcher = _slurm_request(tmp_path, "trainer=ddp", "trainer.devices=4", "data.num_workers=5", *extra)
+    assert launcher["tasks_per_node"] == 4 and launcher["nodes"] == 1 and launcher["gpus_per_node"] == gpus
+    assert launcher["cpus_per_task"] == 6 and launcher["mem_gb"] == 16
+
+
+def test_slurm_request_of_auto_asks_the_cluster_and_counts_devices(tmp_path, monkeypatch):
+    monkeypatch.setattr(rnnpose.conf, "cluster_has_gpus", lambda: False)  # a CPU cluster
+    launcher = _slurm_request(tmp_path, "trainer=ddp", "trainer.devices=2", "trainer.num_nodes=2")
+    assert launcher["gpus_per_node"] is None and launcher["tasks_per_node"] == 2 and launcher["nodes"] == 2
+    quickstart = _slurm_request(tmp_path, "+experiment=quickstart")  # trainer=cpu, one device, one worker
+    assert (quickstart["tasks_per_node"], quickstart["gpus_per_node"], quickstart["cpus_per_task"]) == (1, None, 2)
+    for devices, count in (("auto", 1), ("[0,1,2]", 3), ("'0,1'", 2)):  # auto: no GPU on this machine
+        launcher = _slurm_request(tmp_path, "trainer=ddp", f"trainer.devices={devices}", "trainer.accelerator=cpu")
+        assert launcher["tasks_per_node"] == count, devices
 
 
 def test_hydra_plugins_compose(tmp_path):

@@ -38,7 +38,8 @@ hydra:
       ablation: full,no_rect,2d_context,no_3d_context,no_sim_score,no_lma,no_corr_loss
       seed: 0,1
     # Jobs launched together: submitit's local executor starts every job of a batch at once, so one
-    # at a time where the launcher has no array parallelism (local, basic); SLURM: its own.
-    max_batch_size: ${oc.select:hydra.launcher.array_parallelism,1}
+    # at a time where the launcher has no array parallelism (local, basic); SLURM: all of them as one
+    # array that runs hydra.launcher.array_parallelism jobs at a time (a failed job stops no other).
+    max_batch_size: ${sweep_batch:${oc.select:hydra.launcher.array_parallelism,null}}
   sweep:
     subdir: ${hydra.runtime.choices.ablation}_seed${seed}   # a job's folder names it (job numbers shift with the sweep)

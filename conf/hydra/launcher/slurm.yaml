@@ -1,17 +1,20 @@
-# SLURM through hydra-submitit-launcher (pip install "rnnpose[slurm]"); each job is one training
-# on trainer.num_nodes nodes with trainer.devices tasks (GPUs) per node:
+# SLURM through hydra-submitit-launcher (pip install "rnnpose[slurm]"): one job per run of the
+# sweep, on trainer.num_nodes nodes with one task per device (trainer.devices, `auto`: this
+# machine's GPUs, else 1). The request follows the trainer: GPUs only where trainer.accelerator
+# is gpu (or auto on a cluster whose nodes have GPUs), data.num_workers + 1 CPUs and 4 GB a task.
 #   python -m rnnpose.train -m hydra/launcher=slurm trainer=ddp trainer.devices=4 trainer.num_nodes=2 \
-#       hydra.launcher.partition=gpu
-# A job that reaches its time limit is requeued (max_num_timeout times) and resumes from
-# <run dir>/checkpoints/last.ckpt (auto_resume).
+#       hydra.launcher.partition=gpu hydra.launcher.account=ACCOUNT hydra.launcher.qos=QOS
+# On the time limit submitit's signal (USR2, signal_delay_s before it) saves last.ckpt at the end of
+# the step, then submitit requeues the job (max_num_timeout times) and it resumes (auto_resume).
 defaults:
   - submitit_slurm
 
+_target_: rnnpose.slurm_launcher.SlurmLauncher   # submitit's, with every job awaited and failures reported
 nodes: ${trainer.num_nodes}
-tasks_per_node: ${trainer.devices}
-gpus_per_node: ${trainer.devices}
-cpus_per_task: 8
-mem_gb: 64
+tasks_per_node: ${devices_per_node:${trainer.devices},${trainer.accelerator}}
+gpus_per_node: ${gpus_per_node:${trainer.devices},${trainer.accelerator}}
+cpus_per_task: ${sum:${data.num_workers},1}        # the DataLoader's workers and the training process
+mem_gb: ${product:4,${.tasks_per_node}}
 timeout_min: 1440
 max_num_timeout: 5
 signal_delay_s: 120
