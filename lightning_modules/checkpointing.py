@@ -6,8 +6,10 @@ few minutes (or steps) and on SIGTERM / Ctrl-C, and a CSV log that a resumed run
   renamed over the old one, so a kill during a save leaves the previous file whole.
 - `LastCheckpoint` (`callbacks.model_checkpoint`): `last.ckpt` every `every_n_train_steps` steps
   or `every_n_minutes` (a `Period`), when training ends, and when the process gets SIGTERM (SLURM
-  pre-emption, `kill`) or SIGINT (Ctrl-C): at the end of the step the ranks all-reduce the flag,
-  all save, and training stops with `TrainingInterrupted`.
+  pre-emption, `scontrol requeue`, `kill`), SIGINT (Ctrl-C) or a SLURM time-limit signal (SIGUSR1
+  of Lightning's auto-requeue, SIGUSR2 of submitit's): at the end of the step the ranks agree on the
+  signal, all save, a time-limit signal goes on to its requeue handler, and training stops with
+  `TrainingInterrupted`.
 - `ContinuedCSVLogger`: Lightning's CSVLogger, except that a reused version folder keeps its
   metrics.csv (Lightning's deletes it) and the rows of the resumed run are appended.
 """
@@ -34,6 +36,10 @@ from .period import Period
 log = logging.getLogger(__name__)
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+# The time-limit signals of the two SLURM requeue mechanisms: Lightning's SLURMEnvironment
+# (auto-requeue, sweeps/slurm/train.sbatch) and submitit's (hydra/launcher=slurm). Handled only where
+# such a handler is installed; after the save it runs, then training stops.
+REQUEUE_SIGNALS = (signal.SIGUSR1, signal.SIGUSR2)
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -68,8 +74,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
 
 class TrainingInterrupted(Exception):
-    """Training stopped on a signal after `path` was saved at `step` (`signum`: None on a rank that
-    did not receive it itself)."""
+    """Training stopped on the signal `signum` (received by this rank or another) after `path` was
+    saved at `step`."""
 
     def __init__(self, signum: int | None, step: int, path: Path) -> None:
         self.signum, self.step, self.path = signum, step, path
@@ -82,10 +88,13 @@ class LastCheckpoint(Checkpoint):
 
     Saved every `every_n_train_steps` steps or `every_n_minutes` of training since the last save
     (what a crash can lose), whichever comes first; always when training ends; and, with `save_on_signals`, at
-    the end of the step during which the process got SIGTERM or SIGINT, after which training stops
-    with `TrainingInterrupted` (a second Ctrl-C stops at once, without saving). Under DDP the ranks
-    decide together at every step end (`reduce_boolean_decision`), so a signal that reached one rank
-    stops all of them at the same step, and each save is made by all ranks (rank 0 writes).
+    the end of the step during which the process got SIGTERM, SIGINT or a requeue signal
+    (`REQUEUE_SIGNALS`, where a handler of one is installed), after which the requeue signal's own
+    handler runs (submitit's requeues the job and exits on rank 0; Lightning's saves its hpc_ckpt
+    and requeues) and training stops with `TrainingInterrupted` (a second Ctrl-C stops at once,
+    without saving). Under DDP the ranks decide together at every step end (the largest signal
+    number of any rank, all-reduced), so a signal that reached one rank stops all of them at the
+    same step, and each save is made by all ranks (rank 0 writes).
     Lightning orders checkpoint callbacks last, so a save holds the state the other callbacks
     reached in the same step.
 
@@ -95,7 +104,7 @@ class LastCheckpoint(Checkpoint):
         every_n_train_steps: save every N steps (None: by the clock only).
         every_n_minutes: save when this much training time has passed since the last save (None: by
             steps only; rank 0's clock decides, see `Period`).
-        save_on_signals: handle SIGTERM and SIGINT during training as above.
+        save_on_signals: handle SIGTERM, SIGINT and the requeue signals during training as above.
     """
 
     def __init__(self, dirpath: str | None = None, filename: str = "last", every_n_train_steps: int | None = None,
@@ -132,11 +141,16 @@ class LastCheckpoint(Checkpoint):
                            batch_idx: int) -> None:
         if trainer.fast_dev_run:
             return
-        stop = trainer.strategy.reduce_boolean_decision(self._signal is not None, all=False)
-        if stop or self.period.due(trainer):
+        signum = int(trainer.strategy.reduce(torch.tensor(self._signal or 0, device=pl_module.device),
+                                             reduce_op="max"))
+        if signum or self.period.due(trainer):
             path = self.save(trainer)
-            if stop:
-                raise TrainingInterrupted(self._signal, trainer.global_step, path)
+            if signum:
+                requeue = self._replaced.get(signum) if signum in REQUEUE_SIGNALS else None
+                self._restore()
+                if callable(requeue):
+                    requeue(signum, None)  # submitit's exits here on rank 0
+                raise TrainingInterrupted(signum, trainer.global_step, path)
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._restore()
@@ -148,7 +162,8 @@ class LastCheckpoint(Checkpoint):
 
     # --- internals -----------------------------------------------------------------------
     def _install(self) -> None:
-        for signum in STOP_SIGNALS:
+        requeue = [s for s in REQUEUE_SIGNALS if callable(signal.getsignal(s))]  # a requeue mechanism's
+        for signum in (*STOP_SIGNALS, *requeue):
             try:
                 self._replaced[signum] = signal.signal(signum, self._on_signal)
             except ValueError:  # not the main thread: signals cannot be handled here

@@ -135,6 +135,26 @@ def test_signal_saves_the_step_it_arrived_in_and_stops(signum, tmp_path):
     assert {s: signal.getsignal(s) for s in handlers} == handlers
 
 
+@pytest.mark.parametrize("signum", [signal.SIGUSR1, signal.SIGUSR2])
+def test_requeue_signal_saves_the_step_then_hands_over_to_its_requeue_handler(signum, tmp_path):
+    """A SLURM time-limit signal (Lightning's SIGUSR1, submitit's SIGUSR2) where its requeue handler
+    is installed: last.ckpt of the step it arrived in is written first, then that handler runs once."""
+    calls = []
+
+    def requeue(received, frame):
+        calls.append((received, load_checkpoint(tmp_path / "checkpoints" / "last.ckpt")["global_step"]))
+
+    previous = signal.signal(signum, requeue)
+    try:
+        with pytest.raises(TrainingInterrupted) as stop:
+            _train(tmp_path, "trainer.max_steps=20", *_probe(step=2, signum=int(signum)))
+        assert signal.getsignal(signum) is requeue  # the handler of the mechanism, back after training
+    finally:
+        signal.signal(signum, previous)
+    assert stop.value.signum == signum and stop.value.step == 3
+    assert calls == [(signum, 3)]
+
+
 # --- resuming -----------------------------------------------------------------------------
 
 
