@@ -89,12 +89,13 @@ class LastCheckpoint(Checkpoint):
     Saved every `every_n_train_steps` steps or `every_n_minutes` of training since the last save
     (what a crash can lose), whichever comes first; always when training ends; and, with `save_on_signals`, at
     the end of the step during which the process got SIGTERM, SIGINT or a requeue signal
-    (`REQUEUE_SIGNALS`, where a handler of one is installed), after which the requeue signal's own
-    handler runs (submitit's requeues the job and exits on rank 0; Lightning's saves its hpc_ckpt
-    and requeues) and training stops with `TrainingInterrupted` (a second Ctrl-C stops at once,
-    without saving). Under DDP the ranks decide together at every step end (the largest signal
-    number of any rank, all-reduced), so a signal that reached one rank stops all of them at the
-    same step, and each save is made by all ranks (rank 0 writes).
+    (`REQUEUE_SIGNALS`, where a handler of one is installed); then, once Lightning has logged that
+    step and before the next one, a requeue signal's own handler runs (submitit's requeues the job
+    and exits on rank 0; Lightning's saves its hpc_ckpt and requeues) and training stops with
+    `TrainingInterrupted` (a second Ctrl-C stops at once, without saving). Under DDP the ranks
+    decide together at every step end (the largest signal number of any rank, all-reduced), so a
+    signal that reached one rank stops all of them at the same step, and each save is made by all
+    ranks (rank 0 writes).
     Lightning orders checkpoint callbacks last, so a save holds the state the other callbacks
     reached in the same step.
 
@@ -113,6 +114,7 @@ class LastCheckpoint(Checkpoint):
         self.dirpath, self.filename = dirpath, filename
         self.save_on_signals = save_on_signals
         self._signal: int | None = None
+        self._stop: tuple[int, int, Path] | None = None  # (signal, step, checkpoint) once saved for it
         self._replaced: dict[int, Any] = {}
 
     def path(self, trainer: L.Trainer) -> Path:
@@ -132,7 +134,7 @@ class LastCheckpoint(Checkpoint):
 
     # --- hooks ---------------------------------------------------------------------------
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._signal = None
+        self._signal, self._stop = None, None
         self.period.restart()
         if self.save_on_signals and not trainer.fast_dev_run:
             self._install()  # after Lightning's own SIGTERM handler, which this one replaces while training
@@ -146,11 +148,20 @@ class LastCheckpoint(Checkpoint):
         if signum or self.period.due(trainer):
             path = self.save(trainer)
             if signum:
-                requeue = self._replaced.get(signum) if signum in REQUEUE_SIGNALS else None
-                self._restore()
-                if callable(requeue):
-                    requeue(signum, None)  # submitit's exits here on rank 0
-                raise TrainingInterrupted(signum, trainer.global_step, path)
+                self._stop = (signum, trainer.global_step, path)
+
+    def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch, batch_idx: int) -> None:
+        # The stop saved at the end of the last step comes here, once Lightning has logged that step.
+        if self._stop is None:
+            return
+        signum, step, path = self._stop
+        for logger in trainer.loggers:
+            logger.save()
+        requeue = self._replaced.get(signum) if signum in REQUEUE_SIGNALS else None
+        self._restore()
+        if callable(requeue):
+            requeue(signum, None)  # submitit's exits here on rank 0
+        raise TrainingInterrupted(signum, step, path)
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._restore()
