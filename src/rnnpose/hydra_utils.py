@@ -272,6 +272,19 @@ def _restore_env(saved: dict[str, str | None]) -> None:
             os.environ[key] = value
 
 
+def register_slurm_launcher() -> None:
+    """Make the launcher of `hydra/launcher=slurm` (`hydra_plugins.rnnpose_launcher`) known to Hydra
+    where its plugin scan misses it: an editable install puts the package behind an import hook
+    that the scan does not walk. Nothing where hydra-submitit-launcher is not installed."""
+    try:
+        from hydra_plugins.rnnpose_launcher import SlurmLauncher
+    except ImportError:
+        return
+    from hydra.core.plugins import Plugins
+
+    Plugins.instance()._register(SlurmLauncher)
+
+
 def release_process_group() -> None:
     """End this process's process group, so that a following job (multirun) starts its own."""
     if torch.distributed.is_available() and torch.distributed.is_initialized():

@@ -40,6 +40,7 @@ from rnnpose.hydra_utils import (  # noqa: E402
     instantiate_dict,
     instantiate_loggers,
     plain,
+    register_slurm_launcher,
     release_process_group,
     resume_path,
     select_device,
@@ -48,6 +49,7 @@ from rnnpose.lightning_modules.checkpointing import TrainingInterrupted  # noqa:
 from rnnpose.refiner import Refiner  # noqa: E402
 
 log = logging.getLogger(__name__)
+register_slurm_launcher()  # before @hydra.main instantiates a launcher
 # The held-out split is the EvaluationCallback's (the one evaluation path); Lightning's own val loop is off.
 warnings.filterwarnings("ignore", message="You passed in a `val_dataloader` but have no `validation_step`")
 

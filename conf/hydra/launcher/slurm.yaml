@@ -9,7 +9,7 @@
 defaults:
   - submitit_slurm
 
-_target_: rnnpose.slurm_launcher.SlurmLauncher   # submitit's, with every job awaited and failures reported
+_target_: hydra_plugins.rnnpose_launcher.SlurmLauncher  # submitit's, with every job awaited and failures reported
 nodes: ${trainer.num_nodes}
 tasks_per_node: ${devices_per_node:${trainer.devices},${trainer.accelerator}}
 gpus_per_node: ${gpus_per_node:${trainer.devices},${trainer.accelerator}}

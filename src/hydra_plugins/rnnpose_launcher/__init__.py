@@ -11,6 +11,8 @@ is done). A job knows it died from SLURM's accounting (`sacct`), which the clust
 from __future__ import annotations
 
 import logging
+import sys
+import traceback
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -24,7 +26,14 @@ log = logging.getLogger(__name__)
 
 
 class SlurmLauncher(submitit_launcher.SlurmLauncher):
-    """Submitit's `SlurmLauncher` (the same settings) whose `launch` awaits and reports every job."""
+    """Submitit's `SlurmLauncher` (the same settings) whose `launch` awaits and reports every job,
+    and whose jobs write the traceback of their error to their own log."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> JobReturn:
+        ret = super().__call__(*args, **kwargs)  # in the job: Hydra's run_job keeps the task's error
+        if ret.status is JobStatus.FAILED and isinstance(ret._return_value, BaseException):
+            traceback.print_exception(ret._return_value, file=sys.stderr)
+        return ret
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         import submitit
