@@ -11,6 +11,7 @@ is done). A job knows it died from SLURM's accounting (`sacct`), which the clust
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -40,14 +41,16 @@ class SlurmLauncher(submitit_launcher.SlurmLauncher):
 
         assert self.config is not None and len(job_overrides) > 0
         specific = {"max_num_timeout"}
-        executor = submitit.AutoExecutor(cluster=self._EXECUTOR, folder=self.params["submitit_folder"],
-                                         **{f"{self._EXECUTOR}_{k}": v for k, v in self.params.items() if k in specific})
+        init = {f"{self._EXECUTOR}_{k}": v for k, v in self.params.items() if k in specific}
+        executor = submitit.AutoExecutor(cluster=self._EXECUTOR, folder=self.params["submitit_folder"], **init)
         shared = set(OmegaConf.structured(BaseQueueConf).keys())
         executor.update_parameters(**{k if k in shared else f"{self._EXECUTOR}_{k}": v for k, v in self.params.items()
                                       if k not in specific | {"submitit_folder"}})
         sweep_dir = Path(str(self.config.hydra.sweep.dir))
         log.info("Submitit '%s' sweep output dir : %s", self._EXECUTOR, sweep_dir)
         sweep_dir.mkdir(parents=True, exist_ok=True)
+        if "mode" in self.config.hydra.sweep:  # as submitit's launcher
+            os.chmod(sweep_dir, mode=int(str(self.config.hydra.sweep.mode), 8))
         numbers = range(initial_job_idx, initial_job_idx + len(job_overrides))
         for number, overrides in zip(numbers, job_overrides):
             log.info("\t#%d : %s", number, " ".join(filter_overrides(overrides)))
