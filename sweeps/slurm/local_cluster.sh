@@ -127,10 +127,10 @@ CONF
 
 running() { [[ -s $1 ]] && kill -0 "$(cat "$1")" 2>/dev/null; }
 
-wait_for() {  # wait_for SECONDS WHAT COMMAND...
-    local limit=$1 what=$2; shift 2
-    for ((i = 0; i < limit * 2; i++)); do
-        "$@" >/dev/null 2>&1 && return 0
+wait_for() {  # wait_for SECONDS WHAT COMMAND...: until COMMAND succeeds, at most SECONDS of wall time
+    local limit=$1 what=$2 end=$((SECONDS + $1)); shift 2
+    while ((SECONDS < end)); do
+        timeout 10 "$@" >/dev/null 2>&1 && return 0
         sleep 0.5
     done
     die "$what did not come up in ${limit} s (logs: $DIR/log/)"
