@@ -130,7 +130,7 @@ running() { [[ -s $1 ]] && kill -0 "$(cat "$1")" 2>/dev/null; }
 wait_for() {  # wait_for SECONDS WHAT COMMAND...: until COMMAND succeeds, at most SECONDS of wall time
     local limit=$1 what=$2 end=$((SECONDS + $1)); shift 2
     while ((SECONDS < end)); do
-        timeout 10 "$@" >/dev/null 2>&1 && return 0
+        if [[ $(type -t "$1") == function ]]; then "$@"; else timeout 10 "$@"; fi >/dev/null 2>&1 && return 0
         sleep 0.5
     done
     die "$what did not come up in ${limit} s (logs: $DIR/log/)"
@@ -187,7 +187,7 @@ start_slurm() {
 }
 
 nodes_idle() {
-    [[ $(sinfo -h -N -o "%N %t" | grep -c " idle$") == "${#NODES[@]}" ]]
+    [[ $(timeout 10 sinfo -h -N -o "%N %t" | grep -c " idle$") == "${#NODES[@]}" ]]
 }
 
 add_hosts() {  # the node names resolve (Lightning's SLURMEnvironment reads MASTER_ADDR from the node list)
