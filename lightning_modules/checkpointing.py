@@ -8,8 +8,10 @@ few minutes (or steps) and on SIGTERM / Ctrl-C, and a CSV log that a resumed run
   of a process killed while writing is removed when the run starts again (`remove_stale_partials`).
 - `LastCheckpoint` (`callbacks.model_checkpoint`): `last.ckpt` every `every_n_train_steps` steps
   or `every_n_minutes` (a `Period`), when training ends, and when the process gets SIGTERM (SLURM
-  pre-emption, `kill`) or SIGINT (Ctrl-C): at the end of the step the ranks all-reduce the flag,
-  all save, and training stops with `TrainingInterrupted`.
+  pre-emption, `scontrol requeue`, `kill`), SIGINT (Ctrl-C) or a SLURM time-limit signal (SIGUSR1
+  of Lightning's auto-requeue, SIGUSR2 of submitit's): at the end of the step the ranks agree on the
+  signal, all save, a time-limit signal goes on to its requeue handler, and training stops with
+  `TrainingInterrupted`.
 - `ContinuedCSVLogger`: Lightning's CSVLogger, except that a reused version folder keeps its
   metrics.csv (Lightning's deletes it) and the rows of the resumed run are appended.
 """
@@ -38,6 +40,10 @@ log = logging.getLogger(__name__)
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 PARTIAL_SUFFIX = ".partial"  # `.<file name>.<pid>.partial`: a checkpoint being written
+# The time-limit signals of the two SLURM requeue mechanisms: Lightning's SLURMEnvironment
+# (auto-requeue, sweeps/slurm/train.sbatch) and submitit's (hydra/launcher=slurm). Handled only where
+# such a handler is installed; after the save it runs, then training stops.
+REQUEUE_SIGNALS = (signal.SIGUSR1, signal.SIGUSR2)
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -124,8 +130,8 @@ def remove_stale_partials(folder: str | Path, alive: Callable[[int], bool]) -> l
 
 
 class TrainingInterrupted(Exception):
-    """Training stopped on a signal after `path` was saved at `step` (`signum`: None on a rank that
-    did not receive it itself)."""
+    """Training stopped on the signal `signum` (received by this rank or another) after `path` was
+    saved at `step`."""
 
     def __init__(self, signum: int | None, step: int, path: Path) -> None:
         self.signum, self.step, self.path = signum, step, path
@@ -138,10 +144,14 @@ class LastCheckpoint(Checkpoint):
 
     Saved every `every_n_train_steps` steps or `every_n_minutes` of training since the last save
     (what a crash can lose), whichever comes first; always when training ends; and, with `save_on_signals`, at
-    the end of the step during which the process got SIGTERM or SIGINT, after which training stops
-    with `TrainingInterrupted` (a second Ctrl-C stops at once, without saving). Under DDP the ranks
-    decide together at every step end (`reduce_boolean_decision`), so a signal that reached one rank
-    stops all of them at the same step, and each save is made by all ranks (rank 0 writes).
+    the end of the step during which the process got SIGTERM, SIGINT or a requeue signal
+    (`REQUEUE_SIGNALS`, where a handler of one is installed); then, once Lightning has logged that
+    step and before the next one, a requeue signal's own handler runs (submitit's requeues the job
+    and exits on rank 0; Lightning's saves its hpc_ckpt and requeues) and training stops with
+    `TrainingInterrupted` (a second Ctrl-C stops at once, without saving). Under DDP the ranks
+    decide together at every step end (the largest signal number of any rank, all-reduced), so a
+    signal that reached one rank stops all of them at the same step, and each save is made by all
+    ranks (rank 0 writes).
     Lightning orders checkpoint callbacks last, so a save holds the state the other callbacks
     reached in the same step.
 
@@ -151,7 +161,7 @@ class LastCheckpoint(Checkpoint):
         every_n_train_steps: save every N steps (None: by the clock only).
         every_n_minutes: save when this much training time has passed since the last save (None: by
             steps only; rank 0's clock decides, see `Period`).
-        save_on_signals: handle SIGTERM and SIGINT during training as above.
+        save_on_signals: handle SIGTERM, SIGINT and the requeue signals during training as above.
     """
 
     def __init__(self, dirpath: str | None = None, filename: str = "last", every_n_train_steps: int | None = None,
@@ -160,6 +170,7 @@ class LastCheckpoint(Checkpoint):
         self.dirpath, self.filename = dirpath, filename
         self.save_on_signals = save_on_signals
         self._signal: int | None = None
+        self._stop: tuple[int, int, Path] | None = None  # (signal, step, checkpoint) once saved for it
         self._replaced: dict[int, Any] = {}
 
     def path(self, trainer: L.Trainer) -> Path:
@@ -179,7 +190,7 @@ class LastCheckpoint(Checkpoint):
 
     # --- hooks ---------------------------------------------------------------------------
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._signal = None
+        self._signal, self._stop = None, None
         self.period.restart()
         if self.save_on_signals and not trainer.fast_dev_run:
             self._install()  # after Lightning's own SIGTERM handler, which this one replaces while training
@@ -188,11 +199,25 @@ class LastCheckpoint(Checkpoint):
                            batch_idx: int) -> None:
         if trainer.fast_dev_run:
             return
-        stop = trainer.strategy.reduce_boolean_decision(self._signal is not None, all=False)
-        if stop or self.period.due(trainer):
+        signum = int(trainer.strategy.reduce(torch.tensor(self._signal or 0, device=pl_module.device),
+                                             reduce_op="max"))
+        if signum or self.period.due(trainer):
             path = self.save(trainer)
-            if stop:
-                raise TrainingInterrupted(self._signal, trainer.global_step, path)
+            if signum:
+                self._stop = (signum, trainer.global_step, path)
+
+    def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch, batch_idx: int) -> None:
+        # The stop saved at the end of the last step comes here, once Lightning has logged that step.
+        if self._stop is None:
+            return
+        signum, step, path = self._stop
+        for logger in trainer.loggers:
+            logger.save()
+        requeue = self._replaced.get(signum) if signum in REQUEUE_SIGNALS else None
+        self._restore()
+        if callable(requeue):
+            requeue(signum, None)  # submitit's exits here on rank 0
+        raise TrainingInterrupted(signum, step, path)
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._restore()
@@ -204,7 +229,8 @@ class LastCheckpoint(Checkpoint):
 
     # --- internals -----------------------------------------------------------------------
     def _install(self) -> None:
-        for signum in STOP_SIGNALS:
+        requeue = [s for s in REQUEUE_SIGNALS if callable(signal.getsignal(s))]  # a requeue mechanism's
+        for signum in (*STOP_SIGNALS, *requeue):
             try:
                 self._replaced[signum] = signal.signal(signum, self._on_signal)
             except ValueError:  # not the main thread: signals cannot be handled here
