@@ -122,6 +122,8 @@ class SyntheticDataModule(L.LightningDataModule):
         patch_size, patch_padding, image_size, K, distance, rotation, colour_jitter, max_tries, clutter,
             surface: see `SyntheticPoseDataset`.
         train_noise, eval_noise: initial-pose noise of the training and of the evaluation splits.
+        test_noise: the test split's noise where it is not `eval_noise` (a data config that fixes
+            its test set's noise, `data=lmo_heldout`, whatever `perturb@data.eval_noise` says).
         curriculum: the training noise scaled up along the stream, small errors first (None: none).
         lighting: lighting of the observed renders (random by default).
         background_dir: optional folder of user images mixed into the backgrounds.
@@ -147,6 +149,7 @@ class SyntheticDataModule(L.LightningDataModule):
         rotation: str = "uniform",
         train_noise: PoseNoise = DEEPIM_TRAIN,
         eval_noise: PoseNoise = PAPER_ROBUST,
+        test_noise: PoseNoise | None = None,
         curriculum: NoiseCurriculum | None = None,
         lighting: Lighting | None = None,
         background_dir: str | None = None,
@@ -163,7 +166,7 @@ class SyntheticDataModule(L.LightningDataModule):
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
         self.sizes = {Split.TRAIN: train_size, Split.VAL: val_size, Split.TEST: test_size}
-        self.noise = {Split.TRAIN: train_noise, Split.VAL: eval_noise, Split.TEST: eval_noise}
+        self.noise = {Split.TRAIN: train_noise, Split.VAL: eval_noise, Split.TEST: test_noise or eval_noise}
         self.curriculum = curriculum
         lighting = lighting or Lighting(ambient=(0.3, 0.7), camera_light=(0.8, 2.0), num_directional=2,
                                         num_point=1)

@@ -144,7 +144,7 @@ def test_an_ablation_is_one_key_whatever_the_merge_order(tmp_path):
     assert net.field.context_encoder is None and net.field.update_block.context_dim == 0
 
 
-SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes", "lmo_realistic"}
+SYNTHETIC = {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes", "lmo_realistic", "lmo_heldout"}
 
 
 @pytest.mark.parametrize("data", group_options("data"))
@@ -156,7 +156,7 @@ def test_data_option_instantiates(data, tmp_path, mesh_dir, request):
             pytest.importorskip(module)
     if data in SYNTHETIC:
         overrides = [*QUICK, f"data={data}"]
-        if data in ("synthetic_bop", "lmo_realistic"):
+        if data in ("synthetic_bop", "lmo_realistic", "lmo_heldout"):
             overrides += [f"data.models_dir={lmo_sample / 'models'}",
                           f"data.eval_models_dir={lmo_sample / 'models_eval'}", "data.obj_ids=[1,5]"]
         if data == "synthetic_meshes":
@@ -171,9 +171,29 @@ def test_data_option_instantiates(data, tmp_path, mesh_dir, request):
     loader = datamodule.val_dataloader() if data in SYNTHETIC else datamodule.test_dataloader()
     batch = next(iter(loader))
     assert {"image", "K", "T_init", "T_gt", "obj_index"} <= set(batch)
-    names = {"synthetic_bop": ["obj_000001", "obj_000005"], "synthetic_meshes": ["block", "tin"]}.get(data)
+    names = {"synthetic_bop": ["obj_000001", "obj_000005"], "lmo_heldout": ["obj_000001", "obj_000005"],
+             "synthetic_meshes": ["block", "tin"]}.get(data)
     if names:
         assert datamodule.objects.names == names
+
+
+def test_lmo_heldout_is_the_training_generators_test_split_at_the_real_coarse_noise(lmo_sample, tmp_path):
+    """`data=lmo_heldout`: the 8 LM-O models found as data=lmo_sample finds them, 128 test samples at
+    lmo_coarse whatever the eval noise, the same samples on every instantiation."""
+    overrides = ["data=lmo_heldout", "refiner=identity", "perturb@data.eval_noise=paper_robust"]
+    with composed("evaluate", overrides, tmp_path) as cfg:
+        assert cfg.data.test_size == 128
+        assert instantiate(cfg.data.test_noise) == LMO_COARSE
+        assert cfg.data.models_dir == f"{lmo_sample}/models"
+        cfg.data.test_size, cfg.data.num_workers, cfg.data.obj_ids = 2, 0, [1, 5]
+        first, second = (instantiate_datamodule(cfg.data) for _ in range(2))
+    assert first.objects.names == ["obj_000001", "obj_000005"]
+    test, again, val = first.dataset("test"), second.dataset("test"), first.dataset("val")
+    assert test.noise == LMO_COARSE and val.noise != LMO_COARSE
+    for index in range(2):
+        a, b = test[index], again[index]
+        assert torch.equal(a["T_init"], b["T_init"]) and torch.equal(a["image"], b["image"])
+        assert not torch.equal(a["T_gt"], val[index]["T_gt"])  # the test split, not the val split
 
 
 @pytest.mark.parametrize("trainer", group_options("trainer"))
