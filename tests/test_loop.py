@@ -5,13 +5,15 @@ import inspect
 
 import pytest
 import torch
+import torch.nn.functional as F
 from hydra import compose, initialize_config_module
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 
 import rnnpose.conf  # noqa: F401  (registers the config resolvers)
 from rnnpose.data_modules.synthetic import SyntheticPoseDataset
-from rnnpose.geometry import Pose
+from rnnpose.checkpoint import trained_network_config
+from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.perturb import PAPER_ROBUST
 from rnnpose.losses import RNNPoseLoss, correspondence_loss, model_alignment_loss
 from rnnpose.metrics import add_s_error
@@ -152,6 +154,43 @@ def test_with_field_keeps_every_setting_of_the_loop():
     assert isinstance(baseline.field, DISField) and isinstance(loop.field, OracleField) and not baseline.training
     assert all(getattr(baseline, name) == getattr(loop, name) for name in settings)
     assert baseline.cycles_and_iterations == (4, 1)
+
+
+@pytest.mark.parametrize("mode", ["resized", "cells"])
+def test_the_rectified_field_replaces_the_grus_coarse_field(mode, batch, objects, renderer):
+    """`resized` (the public code's): the whole 1/8 field is the full-resolution rectified flow, zero
+    off the object, bilinearly resized; `cells`: the rectified flow in the cells on the object, the
+    GRU's own field in the others."""
+    loop = build("rnnpose_small", [*TINY, f"model.field.coarse_reset={mode}"]).eval()
+    objs = objects.batch(batch["obj_index"])
+    image, P = batch["image"], batch["image"].shape[-1]
+    view, _ = loop.reference_view(image, Camera.from_K(batch["K"], (P, P)), Pose.from_4x4(batch["T_init"]), objs,
+                                  renderer)
+    shift = Pose.from_Rt(torch.eye(3).expand(4, 3, 3), torch.tensor([0.01, 0.0, 0.0]).expand(4, 3))  # 1 cm right
+    with torch.no_grad():
+        cycle = loop.field.begin(view, objs, loop.field.encode_objects(objs))
+        cycle(Pose.identity((4,), dtype=image.dtype))
+        gru, reset = cycle.flow8.clone(), cycle.rectified(shift)
+    h = gru.shape[-1]
+    centre = view.render_mask[:, 4::8, 4::8]  # B x h x w: the pixel nearest each cell's centre on the object
+    if mode == "resized":  # align_corners: cell i samples pixel i (S - 1) / (h - 1) and its neighbours
+        reached = F.interpolate(view.render_mask[:, None].float(), size=(h, h), mode="bilinear",
+                                align_corners=True)[:, 0]
+        assert (reset[:, 0][reached == 1] > 0).all() and (reached == 1).any()  # the shift moves them right
+        assert (reset.permute(0, 2, 3, 1)[reached == 0] == 0).all()  # nothing off the object
+        assert not torch.equal(reset.permute(0, 2, 3, 1)[~centre], gru.permute(0, 2, 3, 1)[~centre])
+    else:
+        assert (reset[:, 0][centre] > 0).all() and centre.any()
+        assert torch.equal(reset.permute(0, 2, 3, 1)[~centre], gru.permute(0, 2, 3, 1)[~centre])
+
+
+def test_checkpoints_written_before_an_option_keep_the_behaviour_they_were_trained_with():
+    old = {"model": {"field": {"_target_": "rnnpose.models.recurrent_field.RecurrentField", "rectify": True}}}
+    assert trained_network_config(old)["field"]["coarse_reset"] == "cells"
+    new = {"model": {"field": {**old["model"]["field"], "coarse_reset": "resized"}}}
+    assert trained_network_config(new)["field"]["coarse_reset"] == "resized"
+    assert "coarse_reset" not in old["model"]["field"]  # the checkpoint's own config is left as it is
+    assert build("rnnpose_small").field.coarse_reset.value == "resized"
 
 
 @pytest.mark.slow  # the oracle's exactness is also tested at the training noise (test_evaluate.py)

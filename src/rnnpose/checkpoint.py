@@ -19,6 +19,11 @@ NET_PREFIX = "net."
 CHECKPOINT_FORMAT = 2
 
 
+# Network options added after checkpoints were written without them: (the field estimator's
+# _target_, the option, the behaviour those checkpoints were trained with).
+ADDED_OPTIONS = (("rnnpose.models.recurrent_field.RecurrentField", "coarse_reset", "cells"),)
+
+
 class CheckpointError(RuntimeError):
     """A checkpoint file exists but is not a readable RNNPose checkpoint."""
 
@@ -51,6 +56,18 @@ def checkpoint_config(checkpoint: dict[str, Any]) -> dict[str, Any] | None:
     """The composed run configuration saved with the checkpoint (a plain dict), or None."""
     config = checkpoint.get("hyper_parameters", {}).get("config")
     return config if isinstance(config, dict) else None
+
+
+def trained_network_config(config: dict[str, Any]) -> dict[str, Any]:
+    """The network configuration (`config["model"]`) of a checkpoint, with the options added since
+    it was written (`ADDED_OPTIONS`) set to the behaviour it was trained with."""
+    model = dict(config["model"])
+    field = model.get("field")
+    if isinstance(field, dict):
+        missing = {key: value for target, key, value in ADDED_OPTIONS if field.get("_target_") == target
+                   and key not in field}
+        model["field"] = {**field, **missing}
+    return model
 
 
 def network_state_dict(checkpoint: dict[str, Any], prefix: str = NET_PREFIX) -> dict[str, torch.Tensor]:

@@ -23,7 +23,7 @@ import torch
 import trimesh
 from torch import Tensor
 
-from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict
+from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict, trained_network_config
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
 from rnnpose.models.classical_flow import DISField
@@ -147,7 +147,7 @@ class Refiner:
         if config is None or "model" not in config:
             raise ValueError(f"{path} holds no network configuration (hyper_parameters.config.model): "
                              "it was not written by rnnpose.train")
-        loop = instantiate(config["model"])
+        loop = instantiate(trained_network_config(config))
         loop.load_state_dict(network_state_dict(checkpoint))
         saved = trained_patch(checkpoint)
         refiner = cls(loop.eval(), renderer=renderer, device=device, scorer=scorer,

@@ -6,6 +6,7 @@ context_mode: 3d
 corr_levels: 4
 corr_radius: 4
 rectify: true
+coarse_reset: ${default:}          # resized (the public code's: the rectified field at full resolution, zero off the object, resized to 1/8) or cells (before)
 mixed_precision: auto              # bfloat16 CNNs and GRU where that is fast (GPUs; CPUs with AMX / AVX512-BF16)
 image_encoder:
   _target_: rnnpose.models.encoder.BasicEncoder

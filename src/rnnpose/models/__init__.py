@@ -6,8 +6,8 @@ from .field import CycleField, Field, FieldEstimator, FixedField, ReferenceView
 from .loop import GradientMode, RefinementLoop
 from .oracle_field import OracleField
 from .outputs import CycleOutput, IterationOutput, RefinerOutput
-from .recurrent_field import ContextMode, ObjectFeatures, RecurrentField
+from .recurrent_field import CoarseReset, ContextMode, ObjectFeatures, RecurrentField
 
-__all__ = ["ContextMode", "CycleField", "CycleOutput", "DISField", "Field", "FieldEstimator", "FixedField",
+__all__ = ["CoarseReset", "ContextMode", "CycleField", "CycleOutput", "DISField", "Field", "FieldEstimator", "FixedField",
            "GradientMode", "IterationOutput", "ObjectFeatures", "OracleField", "RecurrentField", "RefinementLoop",
            "RefinerOutput", "ReferenceView"]

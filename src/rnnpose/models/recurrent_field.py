@@ -8,6 +8,8 @@ into the reference view. Per iteration:
     flow_t = GRU(corr(x + flow), flow, context)      the field C_t, at 1/8, convex-upsampled
     w_t    = similarity(D_M(x), D_I(C_t(x))) * mask  Eq. 3
     (after the solve) flow = pi(T_delta X_ref) - x   rectification (Sec. 3.2.2)
+
+The rectified field replaces the GRU's 1/8 field before the next iteration (`CoarseReset`).
 """
 
 from __future__ import annotations
@@ -40,6 +42,13 @@ class ContextMode(str, enum.Enum):
     THREE_D = "3d"  # KPConv features of the model points, rendered (the paper)
     TWO_D = "2d"  # a RAFT context encoder on the rendered image (ablation)
     NONE = "none"  # no context: zero initial hidden state, no context input (ablation)
+
+
+class CoarseReset(str, enum.Enum):
+    """How the rectified field becomes the GRU's 1/8 field before the next iteration."""
+
+    RESIZED = "resized"  # the public code's: the full-resolution rectified flow, zero off the object, resized to 1/8
+    CELLS = "cells"  # the rectified flow at the pixel nearest each cell's centre; cells off the object keep the GRU's
 
 
 @dataclass(frozen=True)
@@ -84,6 +93,11 @@ class RecurrentField(FieldEstimator):
         similarity: the similarity score of Eq. 3 (`disabled`: the `no_sim_score` ablation).
         corr_levels, corr_radius: correlation pyramid levels and lookup radius.
         rectify: rectify the field with the solved pose (off: the `no_rect` ablation).
+        coarse_reset: how the rectified field replaces the GRU's 1/8 field (`CoarseReset`): `resized`,
+            the public code's, every iteration the whole coarse field is the full-resolution
+            rectified flow, zeroed off the object, bilinearly resized to 1/8 (`align_corners=True`),
+            so that no cell carries the GRU's own field across iterations; `cells`, as before, one
+            pixel per cell on the object, the GRU's field kept (and updated) in the cells off it.
         mixed_precision: run the image encoder, the 2D descriptors and the GRU update in bfloat16
             (autocast, channels-last; their outputs return to the input dtype); the correlation, the
             feature rendering and the solver stay in float32 / 64. `auto`: where bfloat16 is fast,
@@ -103,6 +117,7 @@ class RecurrentField(FieldEstimator):
         corr_levels: int = 4,
         corr_radius: int = 4,
         rectify: bool = True,
+        coarse_reset: CoarseReset | str = CoarseReset.RESIZED,
         mixed_precision: bool | str = "auto",
     ) -> None:
         super().__init__()
@@ -128,7 +143,7 @@ class RecurrentField(FieldEstimator):
         self.context_encoder = context_encoder if self.context_mode is not ContextMode.NONE else None
         self.descriptor_3d, self.descriptor_2d = descriptor_3d, descriptor_2d
         self.corr_levels, self.corr_radius = corr_levels, corr_radius
-        self.rectify = rectify
+        self.rectify, self.coarse_reset = rectify, CoarseReset(coarse_reset)
         if mixed_precision not in (True, False, "auto"):
             raise ValueError(f"mixed_precision must be true, false or auto, got {mixed_precision!r}")
         self.mixed_precision = mixed_precision
@@ -214,12 +229,7 @@ class RecurrentCycle(CycleField):
     def __call__(self, T_delta: Pose) -> Field:
         net, view = self.net, self.view
         if net.rectify and not self.first:
-            # C'_t = pi(T_delta X) at the reference pixel nearest each 1/8 cell's centre; cells off
-            # the object keep the GRU's field
-            h, w = self.flow8.shape[-2:]
-            proj, _ = view.camera.project(T_delta.transform(self.X_c.flatten(1, 2)))  # B x hw x 2
-            rectified = (proj.unflatten(1, (h, w)) - self.grid_c) / STRIDE  # B x h x w x 2, 1/8 pixels
-            self.flow8 = torch.where(self.valid_c[:, None], rectified.permute(0, 3, 1, 2), self.flow8)
+            self.flow8 = self.rectified(T_delta)
         self.first = False
         flow8 = self.flow8.detach()  # as RAFT: no gradient through the lookup position
         corr = self.pyramid.lookup(self.grid8 + flow8.permute(0, 2, 3, 1))
@@ -233,3 +243,15 @@ class RecurrentCycle(CycleField):
         if self.desc_model is not None:
             field.weights = net.similarity(self.d_ref, self.desc_image, field.targets, view.solver_mask)  # Eq. 3
         return field
+
+    def rectified(self, T_delta: Pose) -> Tensor:
+        """The GRU's next 1/8 field from the rectified one, C'_t = pi(T_delta X) (`CoarseReset`), `B x 2 x h x w`."""
+        view, (h, w) = self.view, self.flow8.shape[-2:]
+        if self.net.coarse_reset is CoarseReset.RESIZED:
+            proj, _ = view.camera.project(T_delta.transform(view.points_ref.flatten(1, 2)))  # B x SS x 2
+            flow = proj.unflatten(1, view.points_ref.shape[1:3]) - view.grid  # B x S x S x 2
+            flow = torch.where(view.render_mask[..., None], flow, 0).permute(0, 3, 1, 2)
+            return F.interpolate(flow, size=(h, w), mode="bilinear", align_corners=True) / STRIDE
+        proj, _ = view.camera.project(T_delta.transform(self.X_c.flatten(1, 2)))  # B x hw x 2
+        rectified = (proj.unflatten(1, (h, w)) - self.grid_c) / STRIDE  # B x h x w x 2, 1/8 pixels
+        return torch.where(self.valid_c[:, None], rectified.permute(0, 3, 1, 2), self.flow8)
