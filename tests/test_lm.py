@@ -13,8 +13,8 @@ from rnnpose.solver import Damping, DampingMode, build_system, damped_step, resi
 F64 = torch.float64
 jacobian = torch.autograd.functional.jacobian
 TOL = 1e-6  # rad and m
-STEPS = {DampingMode.ADAPTIVE: 15, DampingMode.CONSTANT: 10, DampingMode.PUBLIC: 20}
-MODES = [Damping.adaptive(), Damping.constant(1.0), Damping.public()]
+STEPS = {DampingMode.ADAPTIVE: 15, DampingMode.CONSTANT: 10, DampingMode.PUBLIC: 20, DampingMode.SCALED: 10}
+MODES = [Damping.adaptive(), Damping.constant(1.0), Damping.public(), Damping.scaled()]
 
 
 def _camera(B=None, dtype=F64):
@@ -225,3 +225,39 @@ def test_solver_reports_cost_and_accepted_steps():
     assert (info.cost[:, 1:] <= info.cost[:, :-1] + 1e-12).all() and torch.isfinite(accepted_cost).any()
     _, constant = solve(target, X, torch.ones(4, 60, dtype=F64), cam, num_steps=3, damping=100.0)
     assert constant.accepted.all()
+
+
+def test_scaled_damping_is_the_public_one_at_its_crops_and_follows_points_and_width():
+    """`scaled`: 100 I at 23,000 points in a 240 px crop (the public code's), and a damping that
+    keeps its weight against H = J^T W J, which grows with the points and the square of the width."""
+    H = torch.diag(torch.arange(1.0, 7.0, dtype=F64)).expand(3, 6, 6)
+    mu = torch.full((3,), 1e-4, dtype=F64)
+    count = torch.tensor([23_000, 1_150, 23_000])
+    width = torch.tensor([240.0, 240.0, 96.0])
+    D = Damping.scaled().diagonal(H, mu, count=count, width=width)
+    public = Damping.public().diagonal(H, mu)
+    assert torch.allclose(D[0], public[0])
+    assert torch.allclose(D[1] - 1e-4 * H[1].diagonal(), torch.full((6,), 5.0, dtype=F64))  # 100 * 1150 / 23000
+    assert torch.allclose(D[2] - 1e-4 * H[2].diagonal(), torch.full((6,), 16.0, dtype=F64))  # 100 * (96 / 240)^2
+    assert Damping.parse("scaled") == Damping.scaled()
+    with pytest.raises(ValueError, match="number of solver points"):
+        Damping.scaled().diagonal(H, mu)
+
+
+def test_scaled_damping_step_is_the_same_at_every_crop_size():
+    """The same relative pose seen in a crop twice as wide with four times the points: the scaled
+    damping's first step is the same; a fixed lambda damps the small crop's step more."""
+    X, T_gt, _, _ = _problem(1, 400, seed=3)
+    K = torch.tensor([[300.0, 0, 48.0], [0, 300.0, 48.0], [0, 0, 1]], dtype=F64)
+    small = Camera.from_K(K, (96, 96))
+    large = small.scale(2.0)
+    X_large = X.repeat(1, 4, 1)  # four times the points on the same surface
+    steps = {}
+    for name, damping in (("scaled", Damping.scaled()), ("fixed", 1.0e4)):
+        for cam, points in ((small, X), (large, X_large)):
+            target, _ = cam.project(T_gt.transform(points))
+            T, _ = solve(target, points, torch.full(points.shape[:-1], 1e-3, dtype=F64), cam, num_steps=1,
+                         damping=damping)
+            steps[name, cam.size[0].item()] = T.log()
+    assert torch.allclose(steps["scaled", 96.0], steps["scaled", 192.0], atol=1e-4)
+    assert (steps["fixed", 96.0].norm() < 0.9 * steps["fixed", 192.0].norm()).all()

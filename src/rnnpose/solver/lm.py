@@ -175,7 +175,8 @@ def solve(
         costs.append(_weighted_cost(r.detach(), w_step.detach()))
         H, g = build_system(J, r, w_step)
         # 2. damped Gauss-Newton increment (Eq. 6), delta = 0 where the sample is not solvable
-        delta, step_failed = damped_step(H, g, damping.diagonal(H, mu.to(H.dtype)))
+        D = damping.diagonal(H, mu.to(H.dtype), count=(w_step > 0).sum(-1), width=cam.size[..., 0])
+        delta, step_failed = damped_step(H, g, D)
         step_failed = step_failed | ~enough
         delta = torch.where(step_failed[..., None], 0, delta).to(compute_dtype)
         T_new = Pose.exp(delta) @ T  # left-multiplied update
