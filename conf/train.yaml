@@ -14,6 +14,7 @@ defaults:
   - paths: default
   - hydra: default
   - schedule: cosine               # the LR schedule (module.scheduler): cosine, budget
+  - optimizer: adam                # module.optimizer: adam (the paper's), rnnpose_code (its public code's, with schedule=budget)
   - perturb@data.train_noise: deepim_train
   - perturb@data.eval_noise: paper_robust
   - _self_
@@ -22,10 +23,6 @@ defaults:
 module:
   _target_: rnnpose.lightning_modules.rnnpose_module.RNNPoseModule
   seed: ${seed}                    # with the step and the rank: the descriptor loss's pixel sampling
-  optimizer:
-    _target_: torch.optim.Adam
-    _partial_: true
-    lr: 1.0e-4
 
 renderer:                          # one per process; its EGL context is created on first use
   _target_: rnnpose.render.pyrender_backend.PyrenderRenderer

@@ -31,11 +31,12 @@ def budget_progress(trainer) -> Callable[[int], float]:
     return progress
 
 
-def warmup_cosine(progress: float, warmup: float = 0.01, final: float = 0.0) -> float:
-    """The LR factor at `progress`: linear warm-up over the first `warmup` fraction, then a cosine
-    from 1 down to `final` at the end of the budget (the one-cycle shape of the RNNPose code)."""
+def warmup_cosine(progress: float, warmup: float = 0.01, final: float = 0.0, start: float = 0.0) -> float:
+    """The LR factor at `progress`: linear warm-up from `start` to 1 over the first `warmup`
+    fraction, then a cosine from 1 down to `final` at the end of the budget (the one-cycle shape of
+    the RNNPose code: start 0.1, 1e-5 -> 1e-4)."""
     if warmup > 0 and progress < warmup:
-        return max(progress / warmup, 1e-3)
+        return max(start + (1.0 - start) * progress / warmup, 1e-3)
     x = (progress - warmup) / max(1.0 - warmup, 1e-12)
     return final + (1.0 - final) * 0.5 * (1.0 + math.cos(math.pi * min(max(x, 0.0), 1.0)))
 
@@ -48,11 +49,13 @@ class BudgetSchedule(LambdaLR):
         trainer: the Lightning trainer whose `max_steps` / `max_time` set the budget.
         warmup: fraction of the budget for the linear warm-up (RNNPose code: 1%).
         final: the LR factor at the end of the budget.
+        start: the LR factor the warm-up starts from (RNNPose code: 0.1).
     """
 
-    def __init__(self, optimizer: torch.optim.Optimizer, trainer, warmup: float = 0.01, final: float = 0.0) -> None:
-        if not 0 <= warmup < 1 or not 0 <= final <= 1:
-            raise ValueError(f"warmup must be in [0, 1) and final in [0, 1], got {warmup}, {final}")
+    def __init__(self, optimizer: torch.optim.Optimizer, trainer, warmup: float = 0.01, final: float = 0.0,
+                 start: float = 0.0) -> None:
+        if not 0 <= warmup < 1 or not 0 <= final <= 1 or not 0 <= start <= 1:
+            raise ValueError(f"warmup must be in [0, 1), final and start in [0, 1], got {warmup}, {final}, {start}")
         progress = budget_progress(trainer)
-        self.warmup, self.final = warmup, final
-        super().__init__(optimizer, lambda step: warmup_cosine(progress(step), warmup, final))
+        self.warmup, self.final, self.start = warmup, final, start
+        super().__init__(optimizer, lambda step: warmup_cosine(progress(step), warmup, final, start))

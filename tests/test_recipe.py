@@ -23,6 +23,10 @@ def test_warmup_cosine_shape():
     assert warmup_cosine(0.0, 0.01) == pytest.approx(1e-3) and warmup_cosine(0.005, 0.01) == pytest.approx(0.5)
     assert warmup_cosine(0.01, 0.01) == pytest.approx(1.0) and warmup_cosine(1.0, 0.01) == pytest.approx(0.0)
     assert warmup_cosine(0.5, 0.0) == pytest.approx(0.5) and warmup_cosine(1.0, 0.0, final=0.1) == pytest.approx(0.1)
+    # the RNNPose code's one-cycle: 1e-5 -> 1e-4 over the first 1 % (start 0.1 of the peak), then the cosine
+    assert warmup_cosine(0.0, 0.01, start=0.1) == pytest.approx(0.1)
+    assert warmup_cosine(0.005, 0.01, start=0.1) == pytest.approx(0.55)
+    assert warmup_cosine(0.01, 0.01, start=0.1) == pytest.approx(1.0)
 
 
 def test_budget_schedule_ends_with_whichever_budget_binds():

@@ -10,6 +10,8 @@ defaults:
   - override /data: synthetic_bop
   - override /trainer: cpu
   - override /perturb@data.eval_noise: deepim_train
+  - override /schedule: budget           # the public code's optimiser and one-cycle (before: optimizer=adam
+  - override /optimizer: rnnpose_code    # schedule=cosine module.optimizer.lr=5e-4)
 
 task_name: lmo_synthetic
 
@@ -25,10 +27,6 @@ data:
 
 model:
   crop_size: 96
-
-module:
-  optimizer:
-    lr: 5.0e-4
 
 trainer:
   max_epochs: 1000

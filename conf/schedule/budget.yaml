@@ -5,3 +5,4 @@ _target_: rnnpose.lightning_modules.schedules.BudgetSchedule
 _partial_: true
 warmup: 0.01
 final: 0.0
+start: 0.0                         # the LR factor the warm-up starts from (the RNNPose code's one-cycle: 0.1)
