@@ -4,6 +4,7 @@ signs, the Markdown tables and the figures."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import cv2
@@ -13,14 +14,24 @@ import torch
 
 from hydra_helpers import TINY, composed
 from rnnpose.diagnose import run
-from rnnpose.diagnostics import Trajectories, cycle_table, depth_steps, summarise, trajectory_errors
+from rnnpose.diagnostics import (
+    Trajectories,
+    cycle_table,
+    depth_steps,
+    first_flow_fit,
+    first_iteration,
+    flow_fit_sums,
+    summarise,
+    trajectory_errors,
+)
 from rnnpose.objects import builtin_objects
 from rnnpose.objects.symmetry import rotation_about_axis
 from rnnpose.train import train
 
-# One test sample per built-in object (paper_robust noise), 2 cycles x 2 iterations on 64-px crops.
+# One test sample per built-in object (paper_robust noise), 2 cycles x 2 iterations on 64-px crops,
+# two LM steps an iteration (with one, the oracle is still 0.2 deg off after these four iterations).
 SMALL = ["data.test_size=7", "data.batch_size=7", "data.num_workers=0", "data.patch_size=96", "data.objects.num_points=128",
-         "model.crop_size=64", "model.num_cycles=2", "model.num_iterations=2"]
+         "model.crop_size=64", "model.num_cycles=2", "model.num_iterations=2", "model.lm_steps=2"]
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +62,46 @@ def test_identity_keeps_the_initial_errors_of_the_same_samples(diagnosed):
         assert traj.objects.tolist() == identity.objects.tolist()
         for kind, values in identity.errors.items():
             np.testing.assert_allclose(traj.errors[kind][:, 0], values[:, 0])
+
+
+def test_first_iteration_flow_fit_is_one_for_the_oracle_and_zero_for_a_field_that_does_not_move(diagnosed):
+    runs, out = diagnosed
+    oracle = first_iteration(runs["oracle"])
+    assert oracle["slope"] == pytest.approx(1.0, abs=1e-6) and oracle["correlation"] == pytest.approx(1.0, abs=1e-6)
+    assert oracle["pixels"] > 1000 and oracle["depth_step_mm"] > 1  # the true field moves the depth at once
+    assert runs["identity"].flow_sums is None
+    saved = json.loads((out / "first_iteration.json").read_text())
+    assert set(saved) == {"oracle", "classical"} and saved["oracle"]["slope"] == pytest.approx(1.0, abs=1e-6)
+    assert "slope 1.000, correlation 1.000" in (out / "iterations.md").read_text()
+
+
+def test_flow_fit_of_scaled_and_zero_fields():
+    """A field 0.12 x the truth has slope 0.12 and correlation 1; a zero field slope 0."""
+    from rnnpose.geometry import Camera, Pose
+    from rnnpose.models.outputs import CycleOutput, IterationOutput, RefinerOutput
+
+    objects = builtin_objects(num_points=128, names=["duck"]).batch(torch.tensor([0, 0]))
+    S = 32
+    depth = torch.zeros(2, S, S)
+    depth[:, 8:24, 8:24] = 0.8
+    camera = Camera.from_K(torch.tensor([[60.0, 0, 16], [0, 60.0, 16], [0, 0, 1]]).expand(2, 3, 3), (S, S))
+    T_ref = Pose.from_Rt(torch.eye(3).expand(2, 3, 3), torch.tensor([0.0, 0.0, 0.8]).expand(2, 3))
+    T_gt = Pose.from_Rt(torch.eye(3).expand(2, 3, 3), torch.tensor([0.01, 0.0, 0.78]).expand(2, 3)).matrix()
+    from rnnpose.geometry.fields import ground_truth_flow
+
+    true, _ = ground_truth_flow(depth, camera, T_ref, Pose.from_4x4(T_gt))
+    fits = {}
+    for name, flow in (("scaled", 0.12 * true), ("zero", torch.zeros_like(true))):
+        view = CycleOutput(T_ref=T_ref, box=torch.zeros(2, 4), camera=camera, image=torch.zeros(2, 3, S, S),
+                           render_rgb=torch.zeros(2, 3, S, S), render_depth=depth, render_mask=depth > 0,
+                           points_ref=torch.zeros(2, S, S, 3), stride=1)
+        view.iterations.append(IterationOutput(T_m2c=T_ref, T_delta=T_ref, flow=flow, weights=None,
+                                               failed=torch.zeros(2, dtype=torch.bool), solver=None))
+        output = RefinerOutput(cycles=[view], T_final=T_ref, usable=torch.ones(2, dtype=torch.bool))
+        fits[name] = first_flow_fit(flow_fit_sums(output, objects, T_gt))
+    assert fits["scaled"]["slope"] == pytest.approx(0.12) and fits["scaled"]["correlation"] == pytest.approx(1.0)
+    assert fits["zero"]["slope"] == 0 and math.isnan(fits["zero"]["correlation"])
+    assert fits["zero"]["pixels"] == 2 * 2 * 16 * 16
 
 
 def test_a_constant_trajectory_keeps_constant_errors():

@@ -6,8 +6,10 @@ beside the initial poses (identity) and the oracle with the same loop.
     python -m rnnpose.diagnose refiner=learned ckpt_path=PATH data=synthetic_bop \\
         data.models_dir=PATH/models split=val perturb@data.eval_noise=NOISE      # a synthetic held-out set
 
-Prints and writes in the run directory `iterations.md` (per object at the end of each cycle, and
-every iteration with the signs of the depth steps), `iterations.png` (the mean over objects),
+Prints and writes in the run directory `iterations.md` (per object at the end of each cycle, the
+first iteration's flow slope and correlation against the pose-induced flow and its median depth
+step, and every iteration with the signs of the depth steps), `first_iteration.json` (those three
+figures per refiner), `iterations.png` (the mean over objects),
 `iterations_per_object.png` and `per_iteration.csv` (every instance's errors after every
 iteration). `beside=[...]` names the refiners run beside it (identity, oracle, classical).
 """
@@ -18,6 +20,7 @@ from rnnpose.runtime import choose_openmp_wait_policy
 
 choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 
+import json  # noqa: E402
 import logging  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -27,7 +30,14 @@ from hydra.utils import instantiate  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.diagnostics import Trajectories, collect, iteration_figure, report, write_instances  # noqa: E402
+from rnnpose.diagnostics import (  # noqa: E402
+    Trajectories,
+    collect,
+    first_iteration,
+    iteration_figure,
+    report,
+    write_instances,
+)
 from rnnpose.evaluation import split_loader  # noqa: E402
 from rnnpose.hydra_utils import (  # noqa: E402
     build_refiner,
@@ -78,6 +88,8 @@ def run(cfg: DictConfig) -> list[Trajectories]:
     output_dir.mkdir(parents=True, exist_ok=True)
     (output_dir / "iterations.md").write_text(text)
     write_instances(output_dir / "per_iteration.csv", runs)
+    first = {traj.refiner: first_iteration(traj) for traj in runs if traj.num_iterations}
+    (output_dir / "first_iteration.json").write_text(json.dumps(first, indent=2) + "\n")
     iteration_figure(runs, output_dir / "iterations.png", title=title)
     iteration_figure(runs, output_dir / "iterations_per_object.png", per_object=True, title=title)
     log.info("%s\nwritten to %s", text, output_dir)

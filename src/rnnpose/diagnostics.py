@@ -6,7 +6,10 @@ do): rotation error (deg), lateral error (x, y in the camera frame, mm), depth e
 signed: estimate minus truth) and ADD(-S) over the diameter. From these come, per object and as
 the mean over objects, the median and 90th percentile after each iteration, the fraction within
 0.1d and the fraction lost (within 0.1d initially, not any more), and, pooled over instances, the
-signs of the depth steps (toward the truth or away). `report` writes them as Markdown,
+signs of the depth steps (toward the truth or away). The first iteration's field (cycle 1,
+iteration 1) is compared with the pose-induced one, `pi(T_gt T_ref^-1 X_ref) - x`, on the rendered
+foreground, pooled over the instances (`first_flow_fit`: least-squares slope and correlation; the
+oracle's is 1 / 1, a field that does not move 0). `report` writes them as Markdown,
 `iteration_figure` draws them against the iteration with the rendering cycles marked.
 `python -m rnnpose.diagnose` is the entry point.
 """
@@ -24,9 +27,11 @@ import torch
 from torch import Tensor
 
 from rnnpose.geometry import Pose
+from rnnpose.geometry.fields import ground_truth_flow
 from rnnpose.metrics import median, pose_errors
 from rnnpose.objects.batch import ObjectBatch
 from rnnpose.objects.registry import ObjectRegistry
+from rnnpose.models.outputs import RefinerOutput
 from rnnpose.refiner import PatchRefinement, Refiner
 
 ERRORS = ("rot_deg", "lateral_mm", "depth_mm", "add_s_d")
@@ -45,7 +50,8 @@ class Trajectories:
     not finite); cycle: `1 + L` ints, the rendering cycle of each column (0: the initial pose);
     objects: I names; scene_id, im_id: I ints; failed: I bool, the refinement failed (its result
     is the initial pose, counted wrong by the evaluation); missing: per object name, the instances
-    left out for want of an initial estimate (the evaluation counts them as missed).
+    left out for want of an initial estimate (the evaluation counts them as missed); flow_sums:
+    `flow_fit_sums` of the first iteration, pooled (None for a refiner that does not iterate).
     """
 
     refiner: str
@@ -56,6 +62,7 @@ class Trajectories:
     cycle: np.ndarray
     failed: np.ndarray
     missing: dict[str, int] = field(default_factory=dict)
+    flow_sums: np.ndarray | None = None
 
     @property
     def num_iterations(self) -> int:
@@ -83,6 +90,45 @@ def trajectory_errors(objects: ObjectBatch, T_init: Tensor, trajectory: Tensor, 
     return {k: v.reshape(B, L + 1).numpy() for k, v in out.items()}
 
 
+def flow_fit_sums(output: RefinerOutput, objects: ObjectBatch, T_gt: Tensor, keep: Tensor | None = None
+                  ) -> np.ndarray:
+    """Sums for the fit of the first iteration's field (cycle 1, iteration 1), `p`, on the
+    pose-induced one, `t = pi(T_gt T_ref^-1 X_ref) - x` (the symmetric twin of `T_gt` nearest the
+    rendered pose), over the rendered foreground where `t` is defined, both flow components
+    pooled, of the samples `keep` (`B` bool; all by default): `[sum p t, sum t t, sum p p, sum p,
+    sum t, count]` (float64)."""
+    cycle = output.cycles[0]
+    T_ref = cycle.T_ref.to(torch.float64)
+    target = objects.to(T_ref.device, torch.float64).nearest_twin(Pose.from_4x4(T_gt.to(T_ref.data)), T_ref)
+    true, valid = ground_truth_flow(cycle.render_depth.double(), cycle.camera.to(torch.float64), T_ref, target)
+    used = valid & cycle.render_mask.to(valid.device)
+    if keep is not None:
+        used = used & keep.to(used.device)[:, None, None]
+    used = used[:, None].expand_as(true)  # B x 2 x S x S
+    p, t = cycle.iterations[0].flow.detach().double()[used], true[used]
+    return np.array([float(x) for x in ((p * t).sum(), (t * t).sum(), (p * p).sum(), p.sum(), t.sum())]
+                    + [float(used.sum())])
+
+
+def first_flow_fit(sums: np.ndarray | None) -> dict[str, float]:
+    """`slope` (least squares of the predicted on the pose-induced flow, through 0: 1 for the truth,
+    0 for a field that does not move), `correlation` (Pearson's; NaN for a constant field) and
+    `pixels` from `flow_fit_sums`, pooled over instances; NaNs without sums."""
+    if sums is None or sums[5] == 0:
+        return {"slope": float("nan"), "correlation": float("nan"), "pixels": 0.0}
+    pt, tt, pp, ps, ts, n = sums
+    cov, var_p, var_t = pt - ps * ts / n, pp - ps * ps / n, tt - ts * ts / n
+    correlation = cov / np.sqrt(var_p * var_t) if var_p > 0 and var_t > 0 else float("nan")
+    return {"slope": float(pt / tt) if tt > 0 else float("nan"), "correlation": float(correlation),
+            "pixels": float(n)}
+
+
+def first_iteration(traj: Trajectories) -> dict[str, float]:
+    """The first iteration's `first_flow_fit` and its median |depth step| (mm, `depth_steps`)."""
+    step = depth_steps(traj)["step_mm"][0] if traj.num_iterations else float("nan")
+    return {**first_flow_fit(traj.flow_sums), "depth_step_mm": float(step)}
+
+
 def iterations_per_cycle(out: PatchRefinement) -> list[int]:
     """How many iterations each rendering cycle of a refinement ran (none for the identity)."""
     return [len(cycle.iterations) for cycle in out.output.cycles]
@@ -93,6 +139,7 @@ def collect(refiners: Sequence[Refiner], loader: Iterable[Mapping[str, Tensor]],
     """Refine every batch of `loader` with each refiner (the same samples for all) and keep the
     errors of every iteration. Instances without an initial estimate (`has_init` False) are left out."""
     parts: dict[str, list[dict]] = {r.name: [] for r in refiners}
+    flow_sums: dict[str, np.ndarray | None] = {r.name: None for r in refiners}
     cycles: dict[str, np.ndarray] = {}
     missing: Counter = Counter()
     trees: dict = {}
@@ -103,7 +150,9 @@ def collect(refiners: Sequence[Refiner], loader: Iterable[Mapping[str, Tensor]],
         batch_objects = objects.batch(batch["obj_index"])
         missing.update(m.name for m, k in zip(batch_objects.models, keep) if not k)
         for refiner in refiners:
-            part, cycle = _refine(refiner, batch, batch_objects, trees)
+            part, cycle, sums = _refine(refiner, batch, batch_objects, trees, keep)
+            if sums is not None:
+                flow_sums[refiner.name] = sums + (0 if flow_sums[refiner.name] is None else flow_sums[refiner.name])
             if cycles.setdefault(refiner.name, cycle).tolist() != cycle.tolist():
                 raise ValueError(f"the {refiner.name} refiner ran {np.bincount(cycle)[1:].tolist()} iterations per "
                                  f"cycle on one batch and {np.bincount(cycles[refiner.name])[1:].tolist()} on another")
@@ -112,13 +161,14 @@ def collect(refiners: Sequence[Refiner], loader: Iterable[Mapping[str, Tensor]],
         raise ValueError("the loader gave no instance with an initial pose")
     return [Trajectories(name, *(np.concatenate([p[k] for p in rows]) for k in ("objects", "scene_id", "im_id")),
                          {k: np.concatenate([p[k] for p in rows]) for k in ERRORS}, cycles[name],
-                         np.concatenate([p["failed"] for p in rows]), dict(missing))
+                         np.concatenate([p["failed"] for p in rows]), dict(missing), flow_sums[name])
             for name, rows in parts.items()]
 
 
-def _refine(refiner: Refiner, batch: Mapping[str, Tensor], objects: ObjectBatch, trees: dict
-            ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """One batch refined: `{objects, scene_id, im_id, failed, *ERRORS}` per sample, and the cycle of each column."""
+def _refine(refiner: Refiner, batch: Mapping[str, Tensor], objects: ObjectBatch, trees: dict, keep: np.ndarray
+            ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
+    """One batch refined: `{objects, scene_id, im_id, failed, *ERRORS}` per sample, the cycle of each
+    column and the first iteration's `flow_fit_sums` over the samples `keep` (None: no iteration)."""
     T_gt, B = batch["T_gt"], len(objects)
     out = refiner.refine_patches(batch["image"], batch["K"], batch["T_init"], batch["obj_index"],
                                  T_gt=T_gt if refiner.uses_ground_truth else None)
@@ -126,7 +176,8 @@ def _refine(refiner: Refiner, batch: Mapping[str, Tensor], objects: ObjectBatch,
     errors = trajectory_errors(objects, batch["T_init"], out.trajectory[:, :sum(counts)].cpu(), T_gt, trees)
     ids = {k: batch[k].numpy() if k in batch else np.full(B, -1) for k in ("scene_id", "im_id")}
     part = {"objects": np.array([m.name for m in objects.models]), **ids, "failed": out.failed.cpu().numpy(), **errors}
-    return part, np.repeat(np.arange(len(counts) + 1), [1, *counts])
+    sums = flow_fit_sums(out.output, objects, T_gt, torch.from_numpy(keep)) if counts else None
+    return part, np.repeat(np.arange(len(counts) + 1), [1, *counts]), sums
 
 
 def _quantile(values: np.ndarray, q: float) -> float:
@@ -222,6 +273,14 @@ def iteration_table(traj: Trajectories) -> str:
     return "\n".join(lines)
 
 
+def first_iteration_line(traj: Trajectories) -> str:
+    """One sentence: the first iteration's flow slope and correlation, and its median depth step."""
+    fit = first_iteration(traj)
+    return (f"First iteration (cycle 1, iteration 1), against the pose-induced flow on the rendered foreground "
+            f"({fit['pixels']:.0f} flow values of {len(traj.objects)} instances pooled): slope {fit['slope']:.3f}, "
+            f"correlation {fit['correlation']:.3f}; median depth step {fit['depth_step_mm']:.2f} mm.")
+
+
 def report(runs: Sequence[Trajectories], title: str = "") -> str:
     """The Markdown report of `runs`: per refiner that iterates, `cycle_table` and `iteration_table`."""
     parts = [f"# Per-iteration errors{': ' + title if title else ''}"]
@@ -233,7 +292,7 @@ def report(runs: Sequence[Trajectories], title: str = "") -> str:
                   f"{len(traj.objects)} instances)",
                   "Per object: median rotation error (deg) / lateral (mm) / depth, absolute (mm) / percent within "
                   "0.1d, of the instances with an initial pose (the evaluation counts the others as missed).",
-                  cycle_table(traj),
+                  cycle_table(traj), first_iteration_line(traj),
                   "Every iteration, mean over objects; depth steps pooled over instances.", iteration_table(traj)]
     return "\n\n".join(parts) + "\n"
 
