@@ -50,10 +50,10 @@ class RefinementLoop(nn.Module):
         num_cycles, num_iterations: rendering cycles K and recurrent iterations N per cycle.
         crop_size: S, side of the zoom-in crop (a multiple of 8); crop_padding: its padding.
         lm_steps, lm_damping: LM steps per iteration and their damping (see `Damping.parse`). The
-            default is the public code's solver, one step of `100 I + 1e-4 diag(H)`, with the `I` term
-            scaled to the crop's size and solver points (`scaled`: the same at the paper's crops, as
-            strong against the data at smaller ones); before, `lm_steps=2 lm_damping=100` (a fixed
-            `100 I`: about 110 times stronger against the data at 96 px crops than at the paper's).
+            default is the public code's solver, one step of `100 I + 1e-4 diag(H)` an iteration, with
+            the `I` term scaled to the crop's size and solver points (`scaled`: the same at the paper's
+            crops, as strong against the data at smaller ones); before, `lm_steps=2 lm_damping=100` (a
+            fixed `100 I`: about 110 times stronger against the data at 96 px crops than at the paper's).
             The adaptive schedule wastes the first steps of every restart on rejected overshoots.
         solver_stride: the LM uses every `solver_stride`-th pixel in each direction.
         gradient_mode: how gradients cross iterations (`GradientMode`).
