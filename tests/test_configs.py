@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 
 import lightning as L
 import pytest
@@ -185,7 +186,7 @@ def test_lmo_heldout_is_the_training_generators_test_split_at_the_real_coarse_no
     with composed("evaluate", overrides, tmp_path) as cfg:
         assert cfg.data.test_size == 128
         assert instantiate(cfg.data.test_noise) == LMO_COARSE
-        assert cfg.data.models_dir == f"{lmo_sample}/models"
+        assert os.path.samefile(cfg.data.models_dir, f"{lmo_sample}/models")  # the same folder, however spelled
         cfg.data.test_size, cfg.data.num_workers, cfg.data.obj_ids = 2, 0, [1, 5]
         first, second = (instantiate_datamodule(cfg.data) for _ in range(2))
     assert first.objects.names == ["obj_000001", "obj_000005"]
