@@ -97,9 +97,8 @@ def test_cli_sigterm_to_rank_0_stops_both_ddp_ranks(tmp_path):
     assert rank_0.wait(timeout=120) == 128 + signal.SIGTERM, log.read_text()[-3000:]
     output = log.read_text()
     saved = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")["global_step"]
-    assert f"SIGTERM during training: saved {run_dir / 'checkpoints' / 'last.ckpt'} at step {saved}" in output
-    assert f"a stop signal on another rank during training: saved {run_dir / 'checkpoints' / 'last.ckpt'} " \
-           f"at step {saved}" in output  # rank 1 stopped at the same step
+    # the ranks agree on the signal: rank 1, which got none, names rank 0's and stopped at the same step
+    assert output.count(f"SIGTERM during training: saved {run_dir / 'checkpoints' / 'last.ckpt'} at step {saved}") == 2
     assert saved < 200 and not (run_dir / "metrics.json").exists()
     deadline = time.monotonic() + 60
     while any(map(_running, others)) and time.monotonic() < deadline:
