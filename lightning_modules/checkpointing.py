@@ -146,8 +146,9 @@ class LastCheckpoint(Checkpoint):
     (what a crash can lose), whichever comes first; always when training ends; and, with `save_on_signals`, at
     the end of the step during which the process got SIGTERM, SIGINT or a requeue signal
     (`REQUEUE_SIGNALS`, where a handler of one is installed); then, once Lightning has logged that
-    step and before the next one, a requeue signal's own handler runs (submitit's requeues the job
-    and exits on rank 0; Lightning's saves its hpc_ckpt and requeues) and training stops with
+    step and before the next one (when training ends, for a signal in the last step: the final
+    evaluation is left to the resumed run), a requeue signal's own handler runs (submitit's requeues
+    the job and exits on rank 0; Lightning's saves its hpc_ckpt and requeues) and training stops with
     `TrainingInterrupted` (a second Ctrl-C stops at once, without saving). Under DDP the ranks
     decide together at every step end (the largest signal number of any rank, all-reduced), so a
     signal that reached one rank stops all of them at the same step, and each save is made by all
@@ -199,8 +200,7 @@ class LastCheckpoint(Checkpoint):
                            batch_idx: int) -> None:
         if trainer.fast_dev_run:
             return
-        signum = int(trainer.strategy.reduce(torch.tensor(self._signal or 0, device=pl_module.device),
-                                             reduce_op="max"))
+        signum = self._agreed_signal(trainer, pl_module)
         if signum or self.period.due(trainer):
             path = self.save(trainer)
             if signum:
@@ -208,8 +208,36 @@ class LastCheckpoint(Checkpoint):
 
     def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch, batch_idx: int) -> None:
         # The stop saved at the end of the last step comes here, once Lightning has logged that step.
-        if self._stop is None:
+        if self._stop is not None:
+            self._interrupt(trainer)
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.fast_dev_run:
+            self._restore()
             return
+        # A signal in the last step (or after it) stops here as in any other step: the final
+        # evaluation is left to the resumed run, which may have the time the signal said is short.
+        signum = self._agreed_signal(trainer, pl_module)
+        if self._stop is None or self._stop[1] != trainer.global_step:
+            path = self.save(trainer)
+            if signum:
+                self._stop = (signum, trainer.global_step, path)
+        if self._stop is not None:
+            self._interrupt(trainer)
+        self._restore()
+
+    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
+        self._restore()
+
+    # --- internals -----------------------------------------------------------------------
+    def _agreed_signal(self, trainer: L.Trainer, pl_module: L.LightningModule) -> int:
+        """The largest signal number any rank received (0: none); every rank must call it."""
+        return int(trainer.strategy.reduce(torch.tensor(self._signal or 0, device=pl_module.device),
+                                           reduce_op="max"))
+
+    def _interrupt(self, trainer: L.Trainer) -> None:
+        """Flush the loggers, hand the saved stop's signal to the handler it replaced when that is a
+        requeue mechanism's, and raise `TrainingInterrupted`."""
         signum, step, path = self._stop
         for logger in trainer.loggers:
             logger.save()
@@ -219,15 +247,6 @@ class LastCheckpoint(Checkpoint):
             requeue(signum, None)  # submitit's exits here on rank 0
         raise TrainingInterrupted(signum, step, path)
 
-    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        self._restore()
-        if not trainer.fast_dev_run:
-            self.save(trainer)
-
-    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
-        self._restore()
-
-    # --- internals -----------------------------------------------------------------------
     def _install(self) -> None:
         requeue = [s for s in REQUEUE_SIGNALS if callable(signal.getsignal(s))]  # a requeue mechanism's
         for signum in (*STOP_SIGNALS, *requeue):

@@ -155,6 +155,23 @@ def test_requeue_signal_saves_the_step_then_hands_over_to_its_requeue_handler(si
     assert calls == [(signum, 3)]
 
 
+def test_signal_in_the_last_step_stops_before_the_final_evaluation_and_resume_evaluates(tmp_path):
+    """A time-limit signal during the last step is handled as in any other: saved at that step, the
+    requeue handler runs and training stops (the final evaluation may not fit in the time left); the
+    requeued job resumes at trainer.max_steps, trains nothing and evaluates."""
+    calls = []
+    previous = signal.signal(signal.SIGUSR2, lambda received, frame: calls.append(received))
+    try:
+        with pytest.raises(TrainingInterrupted) as stop:
+            _train(tmp_path, "trainer.max_steps=3", *_probe(step=2, signum=int(signal.SIGUSR2)))
+    finally:
+        signal.signal(signal.SIGUSR2, previous)
+    assert stop.value.step == 3 and calls == [signal.SIGUSR2]
+    assert not (tmp_path / "metrics.json").exists()
+    record = _train(tmp_path, "trainer.max_steps=3", "auto_resume=true")
+    assert record["weights"]["step"] == 3 and (tmp_path / "metrics.json").is_file()
+
+
 # --- resuming -----------------------------------------------------------------------------
 
 

@@ -185,11 +185,12 @@ def test_two_node_ddp_through_the_launcher_equals_one_process(tmp_path, one_proc
 
 def test_time_limit_saves_requeues_and_resumes_under_the_launcher(tmp_path):
     """--time=2 with submitit's USR2 60 s before it (SLURM checks time limits every 30 s, so it comes
-    60-90 s after the start): each time it comes, last.ckpt is saved at that step, submitit requeues
-    the job, and the job resumes there until it reaches trainer.max_steps (a busy machine may need
-    more attempts than two). The quickstart's patch and crop sizes: steps of ~2 s, so that the first
-    attempt is still training when the signal comes."""
-    sweep, steps = tmp_path / "sweep", 40
+    60-90 s after each start; a larger delay can send it before submitit's handler is installed,
+    which kills the job): each time it comes during training, last.ckpt is saved at that step,
+    submitit requeues the job, and the job resumes there, until it reaches trainer.max_steps (a signal
+    after the last step also stops before the final evaluation). The quickstart's patch and crop
+    sizes: steps of 1-3 s, 120 of them so that the first attempt is training when the signal comes."""
+    sweep, steps = tmp_path / "sweep", 120
     result = run_cli("rnnpose.train", ["-m", *QUICK, "data.patch_size=128", "model.crop_size=96",
                                        "callbacks.evaluation.baselines=[]", f"trainer.max_steps={steps}",
                                        "trainer.max_epochs=-1", "hydra/launcher=slurm", "hydra.launcher.timeout_min=2",
@@ -198,13 +199,16 @@ def test_time_limit_saves_requeues_and_resumes_under_the_launcher(tmp_path):
     output = result.stdout + result.stderr
     assert result.returncode == 0, output[-3000:]
     log = (sweep / "0" / "train.log").read_text()
-    saved = re.findall(r"SIGUSR2: the checkpoint is saved", log)
+    saved = [int(s) for s in re.findall(r"SIGUSR2: the checkpoint is saved.*\n(?:.*\n)*?.*saved \S+ at step (\d+)",
+                                        log)]
     resumed = [int(s) for s in re.findall(r"resuming from \S+last\.ckpt at step (\d+)", log)]
-    print(f"time limit (launcher): {len(saved)} signal(s), resumed at steps {resumed}")
-    assert saved and len(resumed) == len(saved) and 0 < resumed[0] < steps
+    print(f"time limit (launcher): saved at steps {saved} on the signal, resumed at steps {resumed}")
+    assert saved and 0 < saved[0] < steps and set(saved) <= set(resumed) and resumed == sorted(resumed)
     assert _logged_steps(sweep / "0") == list(range(steps))  # continuous: no step trained twice
     assert json.loads((sweep / "0" / "metrics.json").read_text())["weights"]["step"] == steps
-    assert log.count("written to") == 1 and (sweep / "0" / "curves.png").is_file()
+    last_stop = max(m.start() for m in re.finditer(r"resuming from \S+ at step (\d+)", log) if int(m.group(1)) < steps)
+    assert "written to" not in log[:last_stop]  # an attempt stopped in training has no final evaluation
+    assert "written to" in log[last_stop:] and (sweep / "0" / "curves.png").is_file()
 
 
 def test_ablation_sweep_with_a_failing_job(tmp_path):
