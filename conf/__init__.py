@@ -5,6 +5,7 @@ Importing the package registers the resolvers the configs use:
 ``${project_root:}`` (the repository of an editable install, else the working directory),
 ``${product:a,b}``, ``${devices_per_node:devices,accelerator}`` and
 ``${gpus_per_node:devices,accelerator}`` (a SLURM job's request, from the trainer's settings),
+``${local_gpus:devices,accelerator}`` (the GPUs submitit's local executor makes visible to a job),
 ``${sweep_batch:array_parallelism}`` (a sweep's batch: one array job under SLURM, else one job) and
 ``${default:}``: the default, in the code, of the argument the key names, of the `_target_` of
 the node the key is in (a default is written once, in the signature; the config names the key
@@ -65,6 +66,18 @@ def _gpus_per_node(devices, accelerator: str) -> int | None:
     return _devices_per_node(devices, accelerator)
 
 
+def _local_gpus(devices, accelerator: str) -> int:
+    """The GPUs submitit's local executor gives a job (its CUDA_VISIBLE_DEVICES): none for `cpu`,
+    one per device for `gpu` / `cuda`, and for `auto` one per device where this machine has CUDA
+    GPUs, none where it has none."""
+    import torch
+
+    accelerator = str(accelerator)
+    if accelerator == "cpu" or accelerator == "auto" and not torch.cuda.is_available():
+        return 0
+    return _devices_per_node(devices, accelerator)
+
+
 def _default(*, _node_, _parent_):
     from hydra.utils import get_object
 
@@ -87,3 +100,4 @@ OmegaConf.register_new_resolver("sweep_batch", lambda parallelism: None if paral
 OmegaConf.register_new_resolver("devices_per_node", _devices_per_node, replace=True)
 OmegaConf.register_new_resolver("gpus_per_node", lambda devices, accelerator: _gpus_per_node(devices, accelerator),
                                 replace=True)
+OmegaConf.register_new_resolver("local_gpus", _local_gpus, replace=True)

@@ -296,6 +296,16 @@ def test_slurm_request_of_auto_asks_the_cluster_and_counts_devices(tmp_path, mon
         assert launcher["tasks_per_node"] == count, devices
 
 
+@pytest.mark.parametrize("overrides, gpus", [(["+experiment=quickstart"], 0),
+                                             (["trainer=ddp", "trainer.devices=auto", "trainer.accelerator=cpu"], 0),
+                                             (["trainer=ddp", "trainer.devices=2", "trainer.accelerator=gpu"], 2)])
+def test_local_launcher_gives_gpus_as_the_trainer_asks(overrides, gpus, tmp_path):
+    with composed("train", ["hydra/launcher=local", *overrides], tmp_path):
+        from hydra.core.hydra_config import HydraConfig
+
+        assert HydraConfig.get().launcher.gpus_per_node == gpus
+
+
 def test_hydra_plugins_compose(tmp_path):
     with composed("train", ["hydra/launcher=slurm", "hydra/sweeper=optuna", "trainer=ddp", "trainer.devices=4",
                             "trainer.num_nodes=2"], tmp_path):

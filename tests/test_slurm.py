@@ -30,7 +30,6 @@ from hydra.utils import instantiate
 from hydra_helpers import REPO, TINY, composed, run_cli
 from rnnpose.ablation import apply_ablations
 from rnnpose.hydra_utils import instantiate_datamodule
-from rnnpose.train import train
 
 pytestmark = pytest.mark.slurm
 
@@ -38,16 +37,18 @@ CLUSTER = "rnnpose-local"
 SCRIPT = REPO / "sweeps" / "slurm" / "local_cluster.sh"
 SBATCH = REPO / "sweeps" / "slurm" / "train.sbatch"
 QUICK = ["+experiment=quickstart", *TINY, "logger=csv"]
-# The DDP comparison: one step of 2 ranks x batch 2 against one process of batch 4 (the same 4
-# samples). The descriptor loss samples pixels per rank (seed, step, rank), so it is off. Plain SGD,
-# so that the step is the gradient: Adam's first steps (m / sqrt(v)) make whole +-lr steps of the
-# rounding noise of near-zero gradients (conv biases before instance norm). The gradients differ by
-# the rounding of another batch size, which the recurrent solver amplifies: one process computing the
-# 4 samples as 2 + 2 moves its weights 8.7e-4 (L2, relative) away from batch 4, as DDP does; after
-# 3 steps the runs are 6 % apart (measured), so one step is compared.
-DDP_TOLERANCE = 2e-3  # |moved by DDP - moved by one process| / |moved by one process|, L2 over all weights
+# The DDP comparison: 2 ranks x batch 2 against one process that computes each step's 4 samples as
+# the ranks split them (rank r's batch at step g: samples (2g + r) * 2 + j), backpropagates the mean
+# of the two halves' losses and steps plain SGD. DDP averages the two ranks' gradients, (a + b) / 2,
+# which equals a / 2 + b / 2 bit for bit, so the weights must be identical after any number of steps
+# (also across a requeue). The terms that are not a function of the samples alone are off: the
+# descriptor loss (it samples pixels per rank: seed, step, rank), the schedule and the gradient
+# clipping (both the trainer's, not the step's). One process at batch 4 in one piece is not
+# comparable past a step: its rounding differs at 1e-4 after one step and the recurrent solver
+# amplifies it (6 % after 3 steps).
 DDP = [*QUICK, "loss.w_desc=0", "evaluate=false", "callbacks.evaluation.baselines=[]",
-       "module.optimizer._target_=torch.optim.SGD", "module.optimizer.lr=0.01"]
+       "module.optimizer._target_=torch.optim.SGD", "module.optimizer.lr=0.01", "~module.scheduler",
+       "trainer.gradient_clip_val=null"]
 
 
 def _cluster_name() -> str | None:
@@ -108,45 +109,52 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
     return torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
 
 
-def _relative_difference(ddp: dict, one: dict, initial: dict) -> float:
-    """|ddp - one| / |one - initial| over all floating-point weights (L2)."""
-    keys = [k for k in one if one[k].is_floating_point()]
-    assert ddp.keys() == one.keys() and set(keys) <= initial.keys()
-    difference = sum(float(((ddp[k].double() - one[k].double()) ** 2).sum()) for k in keys)
-    moved = sum(float(((one[k].double() - initial[k].double()) ** 2).sum()) for k in keys)
-    return (difference / moved) ** 0.5
-
-
 @pytest.fixture(scope="module")
-def one_process(tmp_path_factory) -> callable:
-    """The initial weights and those of one process at batch 4 after `steps` steps (once per step count)."""
+def rank_split(tmp_path_factory) -> callable:
+    """The initial weights and those of one process after `steps` steps of 2 ranks' batches of 2,
+    computed as DDP splits them (once per step count); built as train() builds them."""
     runs = {}
 
     def weights(steps: int) -> tuple[dict, dict]:
         if steps not in runs:
-            run_dir = tmp_path_factory.mktemp(f"one_process_{steps}")
-            overrides = [*DDP, f"data.train_size={4 * steps}", "data.batch_size=4", f"trainer.max_steps={steps}"]
-            with composed("train", overrides, run_dir) as cfg:
+            overrides = [*DDP, f"data.train_size={4 * steps}", f"trainer.max_steps={steps}"]
+            with composed("train", overrides, tmp_path_factory.mktemp(f"rank_split_{steps}")) as cfg:
                 apply_ablations(cfg)
-                L.seed_everything(cfg.seed, workers=True)  # as train() builds them
-                instantiate_datamodule(cfg.data)
-                initial = {f"net.{k}": v for k, v in instantiate(cfg.model).state_dict().items()}
-            with composed("train", overrides, run_dir) as cfg:
-                train(cfg)
-            runs[steps] = initial, _weights(run_dir / "checkpoints" / "last.ckpt")
+                L.seed_everything(cfg.seed, workers=True)
+                datamodule = instantiate_datamodule(cfg.data)
+                module = instantiate(cfg.module, _partial_=True)(
+                    net=instantiate(cfg.model), loss=instantiate(cfg.loss), renderer=instantiate(cfg.renderer),
+                    patch_size=datamodule.patch_size, patch_padding=datamodule.patch_padding)
+            initial = {k: v.clone() for k, v in module.state_dict().items()}
+            datamodule.setup("fit")
+            module.objects = datamodule.objects
+            loader = datamodule.train_dataloader()
+            optimizer = module.optimizer_factory(params=module.parameters())
+            module.train()
+            for step in range(steps):
+                optimizer.zero_grad()
+                for rank in range(2):
+                    first = (2 * step + rank) * 2
+                    batch = loader.collate_fn([loader.dataset[i] for i in range(first, first + 2)])
+                    (module.training_step(batch, 0) / 2).backward()
+                optimizer.step()
+            runs[steps] = initial, {k: v.detach().clone() for k, v in module.state_dict().items()}
         return runs[steps]
 
     return weights
 
 
-def _compare_with_one_process(checkpoint: Path, steps: int, one_process, way: str) -> None:
-    initial, one = one_process(steps)
+def _compare_with_one_process(checkpoint: Path, steps: int, rank_split, way: str) -> None:
+    initial, one = rank_split(steps)
     ddp = _weights(checkpoint)
-    relative = _relative_difference(ddp, one, initial)
-    largest = max(float((ddp[k] - one[k]).abs().max()) for k in one if one[k].is_floating_point())
-    print(f"two-node DDP ({way}) against one process, {steps} steps: |difference| / |movement| = {relative:.2e}, "
-          f"largest weight difference {largest:.2e}")
-    assert relative < DDP_TOLERANCE
+    keys = [k for k in one if one[k].is_floating_point()]
+    assert ddp.keys() == one.keys()
+    moved = sum(float(((one[k].double() - initial[k].double()) ** 2).sum()) for k in keys) ** 0.5
+    different = [k for k in keys if not torch.equal(ddp[k], one[k])]
+    largest = max(float((ddp[k] - one[k]).abs().max()) for k in keys)
+    print(f"two-node DDP ({way}) against one process, {steps} steps: the weights moved {moved:.3e} (L2); "
+          f"{len(different)} of {len(keys)} tensors differ, by at most {largest:.1e}")
+    assert moved > 0 and not different, different[:5]
 
 
 # --- the launcher ---------------------------------------------------------------------------------
@@ -166,9 +174,10 @@ def test_quickstart_multirun_through_the_slurm_launcher(tmp_path):
     assert _wait_for(lambda: _job_ended(array), "the jobs' end", 120) == "COMPLETED" and len(_sacct(array)) == 2
 
 
-def test_two_node_ddp_through_the_launcher_equals_one_process(tmp_path, one_process):
-    sweep = tmp_path / "sweep"
-    result = run_cli("rnnpose.train", ["-m", *DDP, "data.train_size=4", "trainer.max_steps=1", "hydra/launcher=slurm",
+def test_two_node_ddp_through_the_launcher_equals_one_process(tmp_path, rank_split):
+    sweep, steps = tmp_path / "sweep", 3
+    result = run_cli("rnnpose.train", ["-m", *DDP, f"data.train_size={4 * steps}", f"trainer.max_steps={steps}",
+                                       "hydra/launcher=slurm",
                                        "trainer=ddp",
                                        "trainer.num_nodes=2", "trainer.devices=1", f"hydra.sweep.dir={sweep}"],
                      tmp_path)
@@ -179,8 +188,8 @@ def test_two_node_ddp_through_the_launcher_equals_one_process(tmp_path, one_proc
     assert "MEMBER: 1/2" in rank0 and "MEMBER: 2/2" in rank1
     assert {row["NodeList"] for row in _sacct(job.name)} == {"n[1-2]"}
     checkpoint = sweep / "0" / "checkpoints" / "last.ckpt"
-    assert torch.load(checkpoint, weights_only=False)["global_step"] == 1
-    _compare_with_one_process(checkpoint, 1, one_process, "launcher")
+    assert torch.load(checkpoint, weights_only=False)["global_step"] == steps
+    _compare_with_one_process(checkpoint, steps, rank_split, "launcher")
 
 
 def test_time_limit_saves_requeues_and_resumes_under_the_launcher(tmp_path):
@@ -252,10 +261,11 @@ def _submit(folder: Path, sbatch_options: list[str], overrides: list[str]) -> st
     return result.stdout.strip().split(";")[0]
 
 
-def test_two_node_ddp_by_sbatch_requeued_from_outside_resumes_where_it_was(tmp_path):
+def test_two_node_ddp_by_sbatch_requeued_from_outside_resumes_where_it_was(tmp_path, rank_split):
     """The sbatch script on both nodes; `scontrol requeue` once training has passed step 2: every rank
     saves at the step it is at (SIGTERM), the job comes back in the same run directory, resumes there
-    and ends at trainer.max_steps, each step logged once."""
+    and ends at trainer.max_steps, each step logged once, with the weights of one process that
+    trained without interruption."""
     steps = 12
     job = _submit(tmp_path, ["--cpus-per-task=1"],
                   [*DDP, f"data.train_size={4 * steps}", f"trainer.max_steps={steps}",
@@ -276,6 +286,28 @@ def test_two_node_ddp_by_sbatch_requeued_from_outside_resumes_where_it_was(tmp_p
     print(f"requeue (sbatch): saves at steps {signalled}, resumed at {resumed}")
     assert "SIGTERM: the checkpoint is saved at the end of this step" in out
     assert resumed == signalled and 2 <= resumed[0] < steps
+    assert _logged_steps(run_dir) == list(range(steps))
+    assert torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["global_step"] == steps
+    _compare_with_one_process(run_dir / "checkpoints" / "last.ckpt", steps, rank_split, "sbatch, requeued")
+
+
+def test_two_node_ddp_by_sbatch_past_its_time_limit_resumes_where_it_was(tmp_path):
+    """The sbatch script on both nodes with --time=2 and Lightning's SIGUSR1 60 s before it (it comes
+    60-90 s after each start): every rank saves last.ckpt at the end of the step it is in, Lightning
+    saves its hpc_ckpt and requeues the job (its own mechanism: no submitit here), and the job resumes
+    in the same run directory, until trainer.max_steps, each step logged once."""
+    steps = 240
+    job = _submit(tmp_path, ["--cpus-per-task=1", "--time=2", "--signal=SIGUSR1@60"],
+                  [*DDP, f"data.train_size={4 * steps}", f"trainer.max_steps={steps}"])
+    run_dir = tmp_path / "logs" / "train" / "slurm" / job
+    assert _wait_for(lambda: _job_ended(job), "the job's end", 900) == "COMPLETED"
+    out = (tmp_path / "logs" / "slurm" / f"rnnpose-{job}.out").read_text()
+    rank0 = "\n".join(line for line in out.splitlines() if line.startswith("0: "))
+    signalled = [int(s) for s in re.findall(r"SIGUSR1 during training: saved \S+last\.ckpt at step (\d+)", rank0)]
+    resumed = [int(s) for s in re.findall(r"resuming from \S+\.ckpt at step (\d+)", rank0)]
+    print(f"time limit (sbatch): saves at steps {signalled}, resumed at {resumed}")
+    assert "submitit" not in out and "SIGUSR1: the checkpoint is saved at the end of this step" in out
+    assert signalled and resumed == signalled and 0 < resumed[0] < steps
     assert _logged_steps(run_dir) == list(range(steps))
     assert torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["global_step"] == steps
 
