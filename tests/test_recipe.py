@@ -10,9 +10,13 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from hydra_helpers import TINY, composed
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from hydra_helpers import CONF, TINY, composed
 from rnnpose.data_modules.synthetic import NoiseCurriculum, SyntheticPoseDataset
 from rnnpose.geometry.perturb import DEEPIM_TRAIN
+from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
 from rnnpose.lightning_modules.schedules import BudgetSchedule, warmup_cosine
 from rnnpose.objects import builtin_objects
 from rnnpose.render.pyrender_backend import PyrenderRenderer
@@ -45,6 +49,34 @@ def test_budget_schedule_ends_with_whichever_budget_binds():
     clocked = BudgetSchedule(opt2, SimpleNamespace(estimated_stepping_batches=1000, callbacks=[timer]), warmup=0.0)
     assert opt2.param_groups[0]["lr"] == pytest.approx(0.5 * (1 + math.cos(math.pi * 0.75)))
     assert clocked.final == 0.0
+
+
+# The learning rate of the first 8 steps of a 6-step training at lr 0.5, per schedule (recorded).
+SCHEDULE_LRS = {
+    ("cosine", ()): [0.5, 0.4665063509461097, 0.375, 0.25, 0.12500000000000006, 0.03349364905389032, 0.0, 0.0],
+    ("cosine", (("eta_min", 0.1),)): [0.5, 0.47320508075688783, 0.4, 0.30000000000000004, 0.20000000000000007,
+                                      0.12679491924311226, 0.1, 0.1],
+    ("budget", ()): [0.0005, 0.4697358159051549, 0.3795519886043989, 0.253966490958702, 0.12729710099410801,
+                     0.03415778361095226, 0.0, 0.0],
+    ("budget", (("warmup", 0.3), ("start", 0.1), ("final", 0.2))): [
+        0.05, 0.3, 0.4977661652450257, 0.4246979603717467, 0.2850539812827152, 0.1533896256340347, 0.1, 0.1],
+}
+
+
+@pytest.mark.parametrize(("schedule", "settings"), list(SCHEDULE_LRS))
+def test_each_schedule_gives_the_recorded_learning_rates(schedule, settings):
+    cfg = OmegaConf.merge(OmegaConf.load(CONF / "schedule" / f"{schedule}.yaml"), dict(settings))
+    module = RNNPoseModule(net=torch.nn.Linear(1, 1), loss=None, scheduler=instantiate(cfg),
+                           optimizer=lambda params: torch.optim.SGD(params, lr=0.5))
+    module._trainer = SimpleNamespace(estimated_stepping_batches=6, callbacks=[])
+    configured = module.configure_optimizers()
+    optimizer, scheduler = configured["optimizer"], configured["lr_scheduler"]["scheduler"]
+    lrs = []
+    for _ in range(8):
+        lrs.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        scheduler.step()
+    assert lrs == SCHEDULE_LRS[schedule, settings]
 
 
 def test_noise_curriculum_grows_along_the_stream():
