@@ -9,7 +9,6 @@ context is per process and never pickled); the object registry comes from the Da
 
 from __future__ import annotations
 
-import functools
 from typing import Any, Callable, Mapping
 
 import lightning as L
@@ -27,7 +26,7 @@ from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer
 from rnnpose.render.pyrender_backend import PyrenderRenderer
 
-from .schedules import BudgetSchedule, StretchableSchedule
+from .schedules import StretchableSchedule, training_steps
 
 
 class RNNPoseModule(L.LightningModule):
@@ -37,10 +36,9 @@ class RNNPoseModule(L.LightningModule):
         net: the network.
         loss: the training objective (its weights switch terms off for the ablations).
         optimizer: a partial optimiser, called with the parameters (paper: Adam, lr 1e-4).
-        scheduler: a partial LR scheduler, called with the optimiser and stepped every step; a
-            `CosineAnnealingLR` without `T_max` anneals over all training steps. A cosine or a
-            `LambdaLR` (`BudgetSchedule`) runs as a `StretchableSchedule`: resumed with more steps,
-            its remaining part is stretched to the new end.
+        scheduler: a partial LR schedule (`CosineSchedule`, `BudgetSchedule`), called with the
+            optimiser and the trainer and stepped every step; it runs as a `StretchableSchedule`:
+            resumed with more steps, its remaining part is stretched to the new end.
         renderer: the reference renderer; default: a `PyrenderRenderer` made on first use.
         objects: the object registry; default: the DataModule's `objects`, read in `setup`.
         config: the composed run configuration as a plain dict, saved as a hyperparameter so
@@ -124,15 +122,6 @@ class RNNPoseModule(L.LightningModule):
         optimizer = self.optimizer_factory(params=self.parameters())
         if self.scheduler_factory is None:
             return optimizer
-        kwargs = {}
-        factory = self.scheduler_factory
-        target = factory.func if isinstance(factory, functools.partial) else factory
-        end = max(1, int(self.trainer.estimated_stepping_batches))
-        if target is torch.optim.lr_scheduler.CosineAnnealingLR and "T_max" not in getattr(factory, "keywords", {}):
-            kwargs["T_max"] = end
-        if target is BudgetSchedule:  # laid out over the trainer's step and time budgets
-            kwargs["trainer"] = self.trainer
-        scheduler = factory(optimizer, **kwargs)
-        if isinstance(scheduler, (torch.optim.lr_scheduler.CosineAnnealingLR, torch.optim.lr_scheduler.LambdaLR)):
-            scheduler = StretchableSchedule(scheduler, end)  # a resume with a larger max_steps stretches its rest
+        scheduler = StretchableSchedule(self.scheduler_factory(optimizer, trainer=self.trainer),
+                                        training_steps(self.trainer))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

@@ -9,6 +9,9 @@ spent, the larger of the two fractions, so the schedule reaches its end whicheve
 resumed with a larger `trainer.max_steps` goes on from the learning rate it had and stretches what
 is left of its schedule to the new end (instead of Lightning's restored cosine, whose `T_max`
 stays the old one and whose LR climbs back up after the old last step).
+
+Every schedule is called as `schedule(optimizer, trainer, **settings)`: `CosineSchedule` and
+`BudgetSchedule` read the length of the training from the trainer.
 """
 
 from __future__ import annotations
@@ -21,14 +24,19 @@ from lightning.pytorch.callbacks import Timer
 from torch.optim.lr_scheduler import CosineAnnealingLR, LambdaLR, LRScheduler
 
 
+def training_steps(trainer) -> int:
+    """The number of steps of `trainer`'s training (max_steps, or max_epochs' worth of steps), at least 1."""
+    return max(1, int(trainer.estimated_stepping_batches))
+
+
 def budget_progress(trainer) -> Callable[[int], float]:
     """`progress(step)`: the fraction of `trainer`'s budget spent at `step`, in [0, 1]."""
-    max_steps = int(trainer.estimated_stepping_batches)  # max_steps, or max_epochs' worth of steps
+    max_steps = training_steps(trainer)
     timer = next((cb for cb in trainer.callbacks if isinstance(cb, Timer)), None)
     budget_s = None if timer is None or timer._duration is None else float(timer._duration)
 
     def progress(step: int) -> float:
-        fraction = step / max(max_steps, 1)
+        fraction = step / max_steps
         if budget_s:
             fraction = max(fraction, (timer.time_elapsed("train") or 0.0) / budget_s)
         return min(fraction, 1.0)
@@ -44,6 +52,19 @@ def warmup_cosine(progress: float, warmup: float = 0.01, final: float = 0.0, sta
         return max(start + (1.0 - start) * progress / warmup, 1e-3)
     x = (progress - warmup) / max(1.0 - warmup, 1e-12)
     return final + (1.0 - final) * 0.5 * (1.0 + math.cos(math.pi * min(max(x, 0.0), 1.0)))
+
+
+class CosineSchedule(CosineAnnealingLR):
+    """Cosine annealing over all training steps (`trainer.estimated_stepping_batches`), no warm-up.
+
+    Args:
+        optimizer: the optimiser.
+        trainer: the Lightning trainer whose number of steps is the schedule's length.
+        eta_min: the learning rate at the end.
+    """
+
+    def __init__(self, optimizer: torch.optim.Optimizer, trainer, eta_min: float = 0.0) -> None:
+        super().__init__(optimizer, T_max=training_steps(trainer), eta_min=eta_min)
 
 
 class BudgetSchedule(LambdaLR):
@@ -82,7 +103,7 @@ class StretchableSchedule(LRScheduler):
     Args:
         schedule: a `CosineAnnealingLR` (its `eta_min`; `T_max` is replaced by the progress) or a
             `LambdaLR` such as `BudgetSchedule` (its factor at `progress * end`).
-        end: the step at which the schedule ends (`trainer.estimated_stepping_batches`).
+        end: the step at which the schedule ends (`training_steps(trainer)`).
     """
 
     def __init__(self, schedule: CosineAnnealingLR | LambdaLR, end: int) -> None:

@@ -67,7 +67,7 @@ def test_defaults_are_the_paper_settings(tmp_path):
         assert cfg.model.crop_size == 240 and cfg.data.patch_size == 320
         assert (cfg.loss.w_ma, cfg.loss.w_corr, cfg.loss.w_desc) == (1.0, 0.5, 1.0)
         assert cfg.module.optimizer.lr == 1e-4 and cfg.trainer.gradient_clip_val == 10.0
-        assert cfg.module.scheduler._target_.endswith("CosineAnnealingLR")
+        assert cfg.module.scheduler._target_.endswith("CosineSchedule")
         assert cfg.data.objects._target_ == "rnnpose.objects.builtin_objects"
         assert cfg.logger.wandb._target_.endswith("WandbLogger")
         train_noise, eval_noise = instantiate(cfg.data.train_noise), instantiate(cfg.data.eval_noise)

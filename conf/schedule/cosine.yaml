@@ -1,5 +1,5 @@
 # @package module.scheduler
-# Cosine annealing over all training steps (T_max filled in from the trainer), no warm-up.
-_target_: torch.optim.lr_scheduler.CosineAnnealingLR
+# Cosine annealing over all training steps (the trainer's), no warm-up.
+_target_: rnnpose.lightning_modules.schedules.CosineSchedule
 _partial_: true
 eta_min: 0.0
