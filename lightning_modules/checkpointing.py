@@ -1,5 +1,5 @@
 """What a training run keeps when it is killed: whole checkpoint files, the newest checkpoint every
-few minutes (or steps) and on SIGTERM / Ctrl-C, and a CSV log that a resumed run continues.
+few minutes (or steps) and on SIGTERM / Ctrl-C.
 
 - `AtomicCheckpointIO` (the Trainer's `plugins`): every checkpoint the Trainer writes (last.ckpt,
   best.ckpt, Lightning's hpc_ckpt) goes to a temporary file in the same folder, is fsynced and
@@ -12,13 +12,12 @@ few minutes (or steps) and on SIGTERM / Ctrl-C, and a CSV log that a resumed run
   of Lightning's auto-requeue, SIGUSR2 of submitit's): at the end of the step the ranks agree on the
   signal, all save, a time-limit signal goes on to its requeue handler, and training stops with
   `TrainingInterrupted`.
-- `ContinuedCSVLogger`: Lightning's CSVLogger, except that a reused version folder keeps its
-  metrics.csv (Lightning's deletes it) and the rows of the resumed run are appended.
+
+The CSV log that a resumed run continues is `loggers.ContinuedCSVLogger`'s.
 """
 
 from __future__ import annotations
 
-import csv
 import errno
 import logging
 import os
@@ -28,10 +27,7 @@ from typing import Any, Callable
 
 import lightning as L
 import torch
-from lightning.fabric.loggers.logger import rank_zero_experiment
 from lightning.pytorch.callbacks import Checkpoint
-from lightning.pytorch.loggers import CSVLogger
-from lightning.pytorch.loggers.csv_logs import ExperimentWriter
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from .period import Period
@@ -268,26 +264,3 @@ class LastCheckpoint(Checkpoint):
         self._signal = signum
         log.warning("%s: the checkpoint is saved at the end of this step, then training stops%s",
                     signal.Signals(signum).name, " (Ctrl-C again: stop at once)" if signum == signal.SIGINT else "")
-
-
-class _ContinuingWriter(ExperimentWriter):
-    """Lightning's metrics.csv writer, continuing an existing file instead of deleting it."""
-
-    def _check_log_dir_exists(self) -> None:
-        if self._fs.isfile(self.metrics_file_path):
-            with self._fs.open(self.metrics_file_path, "r", newline="") as file:
-                self.metrics_keys = next(csv.reader(file), [])  # a new key rewrites the file with all rows
-
-
-class ContinuedCSVLogger(CSVLogger):
-    """Lightning's `CSVLogger` (same arguments) whose version folder, when it exists, is continued:
-    the resumed run appends to its metrics.csv. After a crash the steps trained again appear twice;
-    the later row of a step is the one of the run that went on."""
-
-    @property
-    @rank_zero_experiment
-    def experiment(self) -> ExperimentWriter:
-        if self._experiment is None:
-            self._fs.makedirs(self.root_dir, exist_ok=True)
-            self._experiment = _ContinuingWriter(log_dir=self.log_dir)
-        return self._experiment

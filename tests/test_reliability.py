@@ -20,10 +20,11 @@ import torch
 from hydra_helpers import TINY, composed
 from rnnpose.checkpoint import CheckpointError, load_checkpoint
 from rnnpose.data_modules.synthetic_datamodule import StreamSampler
-from rnnpose.hydra_utils import WANDB_RUN_ID, instantiate_loggers, resume_path
+from rnnpose.hydra_utils import instantiate_loggers, resume_path
 from rnnpose.lightning_modules import period
 from rnnpose.lightning_modules.callbacks import EvaluationCallback
 from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO, TrainingInterrupted
+from rnnpose.lightning_modules.loggers import WANDB_RUN_ID
 from rnnpose.train import train
 
 FAST = ["logger=csv", "callbacks.evaluation.baselines=[]"]
@@ -229,9 +230,9 @@ def test_newest_checkpoint_of_the_run_directory_resumes(tmp_path):
 
 def test_wandb_run_id_is_kept_in_the_run_directory(tmp_path):
     with composed("train", ["logger=wandb"], tmp_path) as cfg:
-        (first,) = instantiate_loggers(cfg.logger, tmp_path, resuming=False)
-        (resumed,) = instantiate_loggers(cfg.logger, tmp_path, resuming=True)
-        (fresh,) = instantiate_loggers(cfg.logger, tmp_path, resuming=False)
+        (first,) = instantiate_loggers(cfg.logger, resuming=False)
+        (resumed,) = instantiate_loggers(cfg.logger, resuming=True)
+        (fresh,) = instantiate_loggers(cfg.logger, resuming=False)
     assert first._wandb_init["id"] == resumed._wandb_init["id"] != fresh._wandb_init["id"]
     assert resumed._wandb_init["resume"] == "allow"
     assert (tmp_path / WANDB_RUN_ID).read_text().strip() == fresh._wandb_init["id"]

@@ -1,7 +1,7 @@
 # Weights & Biases, offline unless WANDB_MODE says otherwise (online needs `wandb login`):
 #   WANDB_MODE=online python -m rnnpose.train ...     sync later: wandb sync logs/.../wandb/offline-run-*
 wandb:
-  _target_: lightning.pytorch.loggers.WandbLogger
+  _target_: rnnpose.lightning_modules.loggers.ResumableWandbLogger
   project: rnnpose
   name: ${task_name}
   save_dir: ${paths.output_dir}

@@ -9,8 +9,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import secrets
-import string
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,7 +18,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
 from hydra.types import RunMode
-from hydra.utils import get_class, instantiate
+from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, read_write
 from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryValue
 
@@ -203,45 +201,11 @@ def check_training_length(cfg: DictConfig, world_size: int) -> None:
                          f"{batch * world_size}")
 
 
-WANDB_RUN_ID = "wandb_run_id"  # in the run directory: the wandb run that a resumed run continues
-
-
-def instantiate_loggers(cfg: DictConfig | None, output_dir: str | Path, resuming: bool) -> list[Any]:
-    """The loggers of a `logger/` config, continuing this run directory's logs when `resuming`: a
-    `ContinuedCSVLogger` appends to its newest existing version, a wandb logger resumes the run
-    whose id is in `<output_dir>/wandb_run_id` (written when the run starts)."""
-    from lightning.pytorch.loggers import WandbLogger
-    from lightning.pytorch.utilities.rank_zero import rank_zero_only
-
-    from rnnpose.lightning_modules.checkpointing import ContinuedCSVLogger
-
-    loggers = []
-    for node in (cfg or {}).values():
-        if not isinstance(node, DictConfig) or "_target_" not in node:
-            continue
-        target, kwargs = get_class(node._target_), {}
-        if issubclass(target, ContinuedCSVLogger) and resuming and node.get("version") is None:
-            kwargs["version"] = _newest_version(Path(node.save_dir, node.get("name", "lightning_logs") or ""))
-        if issubclass(target, WandbLogger) and node.get("id") is None and rank_zero_only.rank == 0:
-            kwargs["id"] = _wandb_run_id(Path(output_dir), resuming)  # WandbLogger resumes an id ("allow")
-        loggers.append(instantiate(node, **kwargs))
-    return loggers
-
-
-def _newest_version(root: Path) -> int | None:
-    versions = [int(p.name.removeprefix("version_")) for p in root.glob("version_*")
-                if p.name.removeprefix("version_").isdigit()]
-    return max(versions, default=None)
-
-
-def _wandb_run_id(output_dir: Path, resuming: bool) -> str:
-    path = output_dir / WANDB_RUN_ID
-    if resuming and path.is_file():
-        return path.read_text().strip()
-    run_id = "".join(secrets.choice(string.ascii_lowercase + string.digits) for _ in range(8))  # as wandb's ids
-    output_dir.mkdir(parents=True, exist_ok=True)
-    path.write_text(run_id + "\n")
-    return run_id
+def instantiate_loggers(cfg: DictConfig | None, resuming: bool) -> list[Any]:
+    """The loggers of a `logger/` config, each called with `resuming` (it continues this run
+    directory's record of its kind: `rnnpose.lightning_modules.loggers`)."""
+    return [instantiate(node, resuming=resuming) for node in (cfg or {}).values()
+            if isinstance(node, DictConfig) and "_target_" in node]
 
 
 @contextmanager

@@ -110,7 +110,7 @@ def _train(cfg: DictConfig, output_dir: Path) -> dict | None:
         log.info("network weights from %s (written at step %d); optimiser, schedule and step start afresh",
                  cfg.init_from, step)
     callbacks = instantiate_dict(cfg.get("callbacks"))
-    loggers = instantiate_loggers(cfg.get("logger"), output_dir, resuming=ckpt_path is not None)
+    loggers = instantiate_loggers(cfg.get("logger"), resuming=ckpt_path is not None)
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     check_training_length(cfg, trainer.world_size)
     try:
@@ -120,7 +120,8 @@ def _train(cfg: DictConfig, output_dir: Path) -> dict | None:
         if cfg.evaluate and trainer.is_global_zero:
             record = final_comparison(trainer, module, datamodule, cfg, output_dir)
     finally:
-        _finish_loggers(loggers)
+        for logger in loggers:
+            logger.finish()
         release_process_group()
     return record
 
@@ -154,15 +155,6 @@ def trained_refiners(trainer: L.Trainer, module, device) -> dict[str, tuple[Refi
                    patch_padding=module.hparams.patch_padding)
     refiners["last"] = (last, {"checkpoint": "last", "step": int(step)})
     return refiners
-
-
-def _finish_loggers(loggers: list) -> None:
-    # A multirun trains several times in one process: each job needs its own wandb run.
-    for logger in loggers:
-        if type(logger).__name__ == "WandbLogger":
-            import wandb
-
-            wandb.finish()
 
 
 @hydra.main(version_base="1.3", config_path="pkg://rnnpose.conf", config_name="train")
