@@ -75,6 +75,50 @@ class Occlusion:
     min_visible: float = 0.3
 
 
+@dataclass(frozen=True)
+class SampleSettings:
+    """How a synthetic sample is drawn, the same in every split of a `SyntheticPoseDataset`.
+
+    seed: base seed of all splits.
+    patch_size: P, side of the observed patch in pixels (a positive multiple of 8).
+    patch_padding: padding of the patch window around the object's projection at `T_init`
+        (fraction of the projected bounding-box side, on each side).
+    image_size: (w, h) of the virtual full frame; K: its intrinsics.
+    distance: range of the object's depth in metres.
+    rotation: `uniform` on SO(3), `upper_hemisphere` viewpoints, or `TabletopViews`.
+    backgrounds: background sampler (None: a default `BackgroundSampler`).
+    occlusion: occluder settings, or None for none.
+    colour_jitter: range of a per-channel gain on the object's colours, `1 +- colour_jitter`.
+    max_tries: draws before a sample gives up with `SampleError`.
+    clutter: other objects of the registry standing around the target (`Clutter`), or None.
+        With clutter all objects of a sample are lit by the same lights.
+    surface: brightness, gamma and saturation changes of each object's colours (`SurfaceJitter`), or None.
+    """
+
+    seed: int = 0
+    patch_size: int = PATCH_SIZE
+    patch_padding: float = PATCH_PADDING
+    image_size: tuple[int, int] = LINEMOD_SIZE
+    K: tuple[tuple[float, ...], ...] | torch.Tensor = LINEMOD_K
+    distance: tuple[float, float] = (0.5, 1.5)
+    rotation: RotationSampling | str | TabletopViews = RotationSampling.UNIFORM
+    backgrounds: BackgroundSampler | None = None
+    occlusion: Occlusion | None = Occlusion()
+    colour_jitter: float = 0.2
+    max_tries: int = 20
+    clutter: Clutter | None = None
+    surface: SurfaceJitter | None = None
+
+    def __post_init__(self):
+        if self.patch_size <= 0 or self.patch_size % 8:
+            raise ValueError(f"need a patch size that is a positive multiple of 8, got patch_size={self.patch_size}")
+        for name, kind in (("seed", int), ("patch_size", int), ("patch_padding", float), ("image_size", tuple),
+                           ("distance", tuple), ("colour_jitter", float), ("max_tries", int)):
+            object.__setattr__(self, name, kind(getattr(self, name)))  # Hydra's lists and numbers as plain ones
+        if not isinstance(self.rotation, TabletopViews):
+            object.__setattr__(self, "rotation", RotationSampling(self.rotation))
+
+
 class SampleError(RuntimeError):
     """No valid sample could be drawn (the object never came into view)."""
 
@@ -92,23 +136,10 @@ class SyntheticPoseDataset(Dataset):
             rank: `data_modules.synthetic_datamodule.StreamSampler`); `val` / `test` hold `length`
             samples, deterministic in `seed` and the index. Either way the worker count and the
             global RNG change nothing.
-        seed: base seed of all splits.
-        patch_size: P, side of the observed patch in pixels.
-        patch_padding: padding of the patch window around the object's projection at `T_init`
-            (fraction of the projected bounding-box side, on each side).
-        image_size: (w, h) of the virtual full frame; K: its intrinsics.
-        distance: range of the object's depth in metres.
-        rotation: `uniform` on SO(3), `upper_hemisphere` viewpoints, or `TabletopViews`.
+        settings: how each sample is drawn (`SampleSettings`).
         noise: initial-pose noise (`DEEPIM_TRAIN` or `PAPER_ROBUST`).
         curriculum: training split only: the noise scaled along the stream (`NoiseCurriculum`).
-        backgrounds: background sampler.
-        occlusion: occluder settings, or None for none.
-        clutter: other objects of the registry standing around the target (`Clutter`), or None.
-            With clutter all objects of a sample are lit by the same lights.
         augmentation: photometric augmentation, or None.
-        colour_jitter: range of a per-channel gain on the object's colours, `1 +- colour_jitter`.
-        surface: brightness, gamma and saturation changes of each object's colours (`SurfaceJitter`), or None.
-        max_tries: draws before a sample gives up with `SampleError`.
     """
 
     def __init__(
@@ -117,46 +148,25 @@ class SyntheticPoseDataset(Dataset):
         renderer: Renderer,
         length: int,
         split: Split | str = Split.TRAIN,
-        seed: int = 0,
-        patch_size: int = PATCH_SIZE,
-        patch_padding: float = PATCH_PADDING,
-        image_size: tuple[int, int] = LINEMOD_SIZE,
-        K: tuple[tuple[float, ...], ...] | torch.Tensor = LINEMOD_K,
-        distance: tuple[float, float] = (0.5, 1.5),
-        rotation: RotationSampling | str | TabletopViews = RotationSampling.UNIFORM,
+        settings: SampleSettings = SampleSettings(),
         noise: PoseNoise = DEEPIM_TRAIN,
         curriculum: NoiseCurriculum | None = None,
-        backgrounds: BackgroundSampler | None = None,
-        occlusion: Occlusion | None = Occlusion(),
         augmentation: PhotometricAugmentation | None = None,
-        colour_jitter: float = 0.2,
-        max_tries: int = 20,
-        clutter: Clutter | None = None,
-        surface: SurfaceJitter | None = None,
     ) -> None:
         if len(objects) == 0:
             raise ValueError("SyntheticPoseDataset needs at least one object")
-        if length <= 0 or patch_size <= 0 or patch_size % 8:
-            raise ValueError(f"need length > 0 and a patch size that is a positive multiple of 8, "
-                             f"got length={length}, patch_size={patch_size}")
+        if length <= 0:
+            raise ValueError(f"need length > 0, got length={length}")
         self.objects = objects
         self.renderer = renderer
         self.length = int(length)
         self.split = Split(split)
-        self.seed = int(seed)
-        self.patch_size = int(patch_size)
-        self.patch_padding = float(patch_padding)
-        self.camera = Camera.from_K(torch.as_tensor(K, dtype=torch.float64), tuple(image_size))
-        self.distance = tuple(distance)
-        self.rotation = rotation if isinstance(rotation, TabletopViews) else RotationSampling(rotation)
+        self.settings = settings
+        self.camera = Camera.from_K(torch.as_tensor(settings.K, dtype=torch.float64), settings.image_size)
+        self.backgrounds = settings.backgrounds or BackgroundSampler()
         self.noise = noise
         self.curriculum = curriculum if self.split is Split.TRAIN else None
-        self.backgrounds = backgrounds or BackgroundSampler()
-        self.occlusion = occlusion
         self.augmentation = augmentation
-        self.colour_jitter = float(colour_jitter)
-        self.max_tries = int(max_tries)
-        self.clutter, self.surface = clutter, surface
         self._clutter_models: dict[int, ObjectModel] = {}  # object index -> its simplified model, made on first use
 
     def __len__(self) -> int:
@@ -165,9 +175,9 @@ class SyntheticPoseDataset(Dataset):
     def generator(self, index: int) -> torch.Generator:
         """The source of all of sample `index`'s randomness."""
         if self.split is Split.TRAIN:
-            seed = int(np.random.SeedSequence([self.seed, index]).generate_state(1, np.uint64)[0])
+            seed = int(np.random.SeedSequence([self.settings.seed, index]).generate_state(1, np.uint64)[0])
         else:
-            seed = (self.seed * 1_000_003 + index * 7_919 + (self.split is Split.TEST)) % 2**62
+            seed = (self.settings.seed * 1_000_003 + index * 7_919 + (self.split is Split.TEST)) % 2**62
         return torch.Generator().manual_seed(seed)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
@@ -179,24 +189,24 @@ class SyntheticPoseDataset(Dataset):
         else:
             obj_index = index % len(self.objects)  # balanced, fixed evaluation sets
         noise = self.noise if self.curriculum is None else self.noise.scaled(self.curriculum.scale(index))
-        for _ in range(self.max_tries):
+        for _ in range(self.settings.max_tries):
             sample = self._draw(obj_index, generator, noise)
             if sample is not None:
                 return sample
         raise SampleError(f"no sample of object {self.objects[obj_index].name!r} came into view in "
-                          f"{self.max_tries} draws; check the distance range and the camera")
+                          f"{self.settings.max_tries} draws; check the distance range and the camera")
 
     # ------------------------------------------------------------------------------------
     def _draw(self, obj_index: int, generator: torch.Generator, noise: PoseNoise) -> dict[str, torch.Tensor] | None:
-        obj = self.objects[obj_index]
-        T_gt = sample_gt_pose(self.camera, obj.diameter, generator, self.distance, self.rotation)
+        settings, obj = self.settings, self.objects[obj_index]
+        T_gt = sample_gt_pose(self.camera, obj.diameter, generator, settings.distance, settings.rotation)
         T_init = perturb_pose(T_gt, noise, generator)
         points = obj.points.to(torch.float64)
         try:
-            box = zoom_in_window(T_init.unsqueeze(0), self.camera, points[None], padding=self.patch_padding)
+            box = zoom_in_window(T_init.unsqueeze(0), self.camera, points[None], padding=settings.patch_padding)
         except ValueError:  # T_init behind the camera: draw again
             return None
-        P = self.patch_size
+        P = settings.patch_size
         patch_camera = crop_camera(self.camera, box, P)[0]
         K = patch_camera.K
         lights = self._scene_lights(generator)
@@ -209,18 +219,19 @@ class SyntheticPoseDataset(Dataset):
         rgb = self._colours(render.rgb[0], generator)
         depth = render.depth[0]
         image = self.backgrounds((P, P), generator)
-        if self.clutter is None:
+        if settings.clutter is None:
             image = torch.where(mask_full, rgb, image)
             mask = mask_full.clone()
         else:
             others = [i for i in range(len(self.objects)) if i != obj_index]
-            poses = clutter_poses(self.clutter, obj, [self.objects[i] for i in others], T_gt, patch_camera, generator)
+            poses = clutter_poses(settings.clutter, obj, [self.objects[i] for i in others], T_gt, patch_camera,
+                                  generator)
             layers = render_clutter(self.renderer, [(self._clutter_model(others[i]), T) for i, T in poses], K,
                                     (P, P), lights, lambda rgb: self._colours(rgb, generator))
-            image, mask = composite(image, Layer(rgb, depth), layers, self.clutter.max_coverage)
-        if self.occlusion is not None and float(torch.rand(1, generator=generator)) < self.occlusion.prob:
+            image, mask = composite(image, Layer(rgb, depth), layers, settings.clutter.max_coverage)
+        if settings.occlusion is not None and float(torch.rand(1, generator=generator)) < settings.occlusion.prob:
             image, mask = self._occlude(image, mask, depth, obj_index, T_gt, patch_camera, generator)
-        if mask.sum() < (self.occlusion.min_visible if self.occlusion else 0.0) * mask_full.sum():
+        if mask.sum() < (settings.occlusion.min_visible if settings.occlusion else 0.0) * mask_full.sum():
             return None
 
         inside = self._inside_frame(box[0], P)
@@ -248,22 +259,22 @@ class SyntheticPoseDataset(Dataset):
     def _colours(self, rgb: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """An object's rendered colours, varied (`colour_jitter`, `surface`), in [0, 1]."""
         rgb = (rgb * self._colour_gain(generator)).clamp(0, 1)
-        return rgb if self.surface is None else self.surface(rgb, generator)
+        return rgb if self.settings.surface is None else self.settings.surface(rgb, generator)
 
     def _colour_gain(self, generator: torch.Generator) -> torch.Tensor:
-        if self.colour_jitter <= 0:
+        if self.settings.colour_jitter <= 0:
             return torch.ones(3, 1, 1)
-        return 1 + self.colour_jitter * (2 * torch.rand(3, 1, 1, generator=generator) - 1)
+        return 1 + self.settings.colour_jitter * (2 * torch.rand(3, 1, 1, generator=generator) - 1)
 
     def _clutter_model(self, index: int) -> ObjectModel:
         if index not in self._clutter_models:
-            self._clutter_models[index] = simplified(self.objects[index], self.clutter.max_faces)
+            self._clutter_models[index] = simplified(self.objects[index], self.settings.clutter.max_faces)
         return self._clutter_models[index]
 
     def _scene_lights(self, generator: torch.Generator):
         """With clutter: a function giving every render of the sample a generator that draws the
         same lights; without: None (the sample's generator lights the one render)."""
-        if self.clutter is None:
+        if self.settings.clutter is None:
             return None
         seed = int(torch.randint(0, 2**62, (1,), generator=generator))
         return lambda: torch.Generator().manual_seed(seed)
@@ -281,18 +292,18 @@ class SyntheticPoseDataset(Dataset):
     def _occlude(self, image, mask, depth, obj_index, T_gt: Pose, camera: Camera, generator):
         """Paint one occluder in front of the object; drop it where it hides too much."""
         others = [i for i in range(len(self.objects)) if i != obj_index]
-        use_object = others and float(torch.rand(1, generator=generator)) < self.occlusion.object_prob
+        use_object = others and float(torch.rand(1, generator=generator)) < self.settings.occlusion.object_prob
         if use_object:
             occ_rgb, occ_mask = self._occluding_object(others, T_gt, camera, depth, generator)
         else:
             occ_rgb, occ_mask = self._occluding_polygon(mask, generator)
         visible = mask & ~occ_mask
-        if mask.sum() == 0 or 1 - visible.sum() / mask.sum() > self.occlusion.max_coverage:
+        if mask.sum() == 0 or 1 - visible.sum() / mask.sum() > self.settings.occlusion.max_coverage:
             return image, mask
         return torch.where(occ_mask, occ_rgb, image), visible
 
     def _occluding_object(self, others, T_gt: Pose, camera: Camera, depth, generator):
-        P = self.patch_size
+        P = self.settings.patch_size
         index = others[int(torch.randint(len(others), (1,), generator=generator))]
         occluder = self.objects[index]
         z = float(T_gt.t[2]) * (0.6 + 0.3 * float(torch.rand(1, generator=generator)))
@@ -305,7 +316,7 @@ class SyntheticPoseDataset(Dataset):
         return render.rgb[0], in_front
 
     def _occluding_polygon(self, mask, generator):
-        P = self.patch_size
+        P = self.settings.patch_size
         ys, xs = torch.nonzero(mask, as_tuple=True)
         rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
         centre = np.array([float(xs.float().mean()), float(ys.float().mean())])

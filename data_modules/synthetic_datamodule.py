@@ -22,7 +22,8 @@ from .appearance import SurfaceJitter
 from .augment import PhotometricAugmentation
 from .backgrounds import BackgroundSampler
 from .clutter import Clutter
-from .synthetic import LINEMOD_K, LINEMOD_SIZE, NoiseCurriculum, Occlusion, Split, SyntheticPoseDataset
+from .synthetic import (LINEMOD_K, LINEMOD_SIZE, NoiseCurriculum, Occlusion, SampleSettings, Split,
+                        SyntheticPoseDataset)
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ class StreamSampler(DistributedSampler):
 
     def layout(self) -> dict[str, int]:
         """What, besides the step, decides the samples of a step."""
-        return {"seed": self.dataset.seed, "batch_size": self.batch_size, "world_size": self.num_replicas,
+        return {"seed": self.dataset.settings.seed, "batch_size": self.batch_size, "world_size": self.num_replicas,
                 "steps_per_epoch": self.steps_per_epoch}
 
 
@@ -120,7 +121,7 @@ class SyntheticDataModule(L.LightningDataModule):
         batch_size, num_workers: DataLoader settings (validation and test use the same).
         seed: base seed of the training stream and of the validation and test sets.
         patch_size, patch_padding, image_size, K, distance, rotation, colour_jitter, max_tries, clutter,
-            surface: see `SyntheticPoseDataset`.
+            surface: see `SampleSettings` (built once here, shared by the splits' datasets).
         train_noise, eval_noise: initial-pose noise of the training and of the evaluation splits.
         test_noise: the test split's noise where it is not `eval_noise` (a data config that fixes
             its test set's noise, `data=lmo_heldout`, whatever `perturb@data.eval_noise` says).
@@ -164,30 +165,19 @@ class SyntheticDataModule(L.LightningDataModule):
         super().__init__()
         self.objects = objects if isinstance(objects, ObjectRegistry) else objects()
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
-        self.patch_size, self.patch_padding = int(patch_size), float(patch_padding)
         self.sizes = {Split.TRAIN: train_size, Split.VAL: val_size, Split.TEST: test_size}
         self.noise = {Split.TRAIN: train_noise, Split.VAL: eval_noise, Split.TEST: test_noise or eval_noise}
         self.curriculum = curriculum
         lighting = lighting or Lighting(ambient=(0.3, 0.7), camera_light=(0.8, 2.0), num_directional=2,
                                         num_point=1)
         self.renderer = PyrenderRenderer(lighting=lighting)
-        self.backgrounds = backgrounds or BackgroundSampler(image_dir=background_dir)
         self.augmentation = augmentation
-        self.common = dict(
-            seed=seed,
-            patch_size=patch_size,
-            patch_padding=patch_padding,
-            image_size=tuple(image_size),
-            K=K,
-            distance=tuple(distance),
-            rotation=rotation,
-            backgrounds=self.backgrounds,
-            occlusion=occlusion,
-            colour_jitter=colour_jitter,
-            max_tries=max_tries,
-            clutter=clutter,
-            surface=surface,
-        )
+        backgrounds = backgrounds or BackgroundSampler(image_dir=background_dir)
+        self.settings = SampleSettings(
+            seed=seed, patch_size=patch_size, patch_padding=patch_padding, image_size=image_size, K=K,
+            distance=distance, rotation=rotation, backgrounds=backgrounds, occlusion=occlusion,
+            colour_jitter=colour_jitter, max_tries=max_tries, clutter=clutter, surface=surface)
+        self.patch_size, self.patch_padding = self.settings.patch_size, self.settings.patch_padding
         self.datasets: dict[Split, SyntheticPoseDataset] = {}
         self.resume_step = 0
 
@@ -204,10 +194,10 @@ class SyntheticDataModule(L.LightningDataModule):
                 self.renderer,
                 length=self.sizes[split],
                 split=split,
+                settings=self.settings,
                 noise=self.noise[split],
                 curriculum=self.curriculum if split is Split.TRAIN else None,
                 augmentation=self.augmentation if split is Split.TRAIN else None,
-                **self.common,
             )
         return self.datasets[split]
 

@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_module
 from hydra.utils import instantiate
 
 import rnnpose.conf  # noqa: F401  (config resolvers)
-from rnnpose.data_modules.synthetic import SyntheticPoseDataset
+from rnnpose.data_modules.synthetic import SampleSettings, SyntheticPoseDataset
 from rnnpose.geometry import Pose
 from rnnpose.geometry.perturb import DEEPIM_TRAIN
 from rnnpose.losses import RNNPoseLoss
@@ -41,7 +41,7 @@ def overfit(steps: int, batch_size: int, lr: float, overrides: list[str], every:
     objects = builtin_objects(num_points=1024)
     renderer = PyrenderRenderer()
     dataset = SyntheticPoseDataset(objects, renderer, length=batch_size, split="val", noise=DEEPIM_TRAIN,
-                                   patch_size=patch_size, seed=seed)
+                                   settings=SampleSettings(patch_size=patch_size, seed=seed))
     batch = torch.utils.data.default_collate([dataset[i] for i in range(batch_size)])
     objs = objects.batch(batch["obj_index"])
     T_gt = Pose.from_4x4(batch["T_gt"])

@@ -55,7 +55,7 @@ def errors_in_diameters(objects, obj_index, T, T_gt) -> np.ndarray:
 
 def synthetic(args) -> None:
     from rnnpose.data_modules.augment import PhotometricAugmentation
-    from rnnpose.data_modules.synthetic import SyntheticPoseDataset
+    from rnnpose.data_modules.synthetic import SampleSettings, SyntheticPoseDataset
     from rnnpose.render.base import Lighting
     from rnnpose.render.pyrender_backend import PyrenderRenderer
 
@@ -63,8 +63,9 @@ def synthetic(args) -> None:
     light = Lighting(ambient=(0.3, 0.7), camera_light=(0.6, 1.8), num_directional=2,
                      directional_intensity=(0.2, 1.5))
     blur_and_noise = PhotometricAugmentation(blur_prob=1.0, blur_sigma=(0.5, 2.0), noise_prob=0.5)
-    data = SyntheticPoseDataset(objects, PyrenderRenderer(lighting=light), args.samples, split="test", seed=args.seed,
-                                patch_size=256, noise=REAL_LIKE, distance=(0.7, 1.1), augmentation=blur_and_noise)
+    data = SyntheticPoseDataset(objects, PyrenderRenderer(lighting=light), args.samples, split="test",
+                                settings=SampleSettings(seed=args.seed, patch_size=256, distance=(0.7, 1.1)),
+                                noise=REAL_LIKE, augmentation=blur_and_noise)
     scorer = EdgeScorer()
     names = ("true", "initial", "real-like", "DeepIM", "small")
     scores, errors = np.zeros((args.samples, 5)), np.zeros((args.samples, 5))

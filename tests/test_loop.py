@@ -11,7 +11,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 
 import rnnpose.conf  # noqa: F401  (registers the config resolvers)
-from rnnpose.data_modules.synthetic import SyntheticPoseDataset
+from rnnpose.data_modules.synthetic import SampleSettings, SyntheticPoseDataset
 from rnnpose.checkpoint import trained_network_config
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.perturb import PAPER_ROBUST
@@ -43,7 +43,8 @@ def renderer():
 
 @pytest.fixture(scope="module")
 def batch(objects):
-    dataset = SyntheticPoseDataset(objects, PyrenderRenderer(), length=4, split="val", patch_size=128)
+    dataset = SyntheticPoseDataset(objects, PyrenderRenderer(), length=4, split="val",
+                                   settings=SampleSettings(patch_size=128))
     return torch.utils.data.default_collate([dataset[i] for i in range(4)])
 
 
@@ -196,8 +197,8 @@ def test_checkpoints_written_before_an_option_keep_the_behaviour_they_were_train
 @pytest.mark.slow  # the oracle's exactness is also tested at the training noise (test_evaluate.py)
 def test_oracle_recovers_the_true_pose_from_robustness_noise(objects, renderer):
     """The geometric core is exact: with the true field, ADD(-S) < 0.02d on >= 99% of samples."""
-    dataset = SyntheticPoseDataset(objects, renderer, length=100, split="test", noise=PAPER_ROBUST, patch_size=256,
-                                   occlusion=None)
+    dataset = SyntheticPoseDataset(objects, renderer, length=100, split="test", noise=PAPER_ROBUST,
+                                   settings=SampleSettings(patch_size=256, occlusion=None))
     oracle = RefinementLoop(field=OracleField(), crop_size=128)
     errors, diameters = [], []
     loader = torch.utils.data.DataLoader(dataset, batch_size=20)

@@ -15,12 +15,12 @@ from rnnpose.data_modules.backgrounds import BackgroundSampler, markers
 from rnnpose.data_modules.clutter import Clutter, Layer, clutter_poses, composite
 from rnnpose.data_modules.gt_poses import TabletopViews, sample_gt_pose
 from rnnpose.data_modules.image_stats import image_statistics
-from rnnpose.data_modules.synthetic import LINEMOD_K, LINEMOD_SIZE, SyntheticPoseDataset
+from rnnpose.data_modules.synthetic import LINEMOD_K, LINEMOD_SIZE
 from rnnpose.data_modules.synthetic_datamodule import SyntheticDataModule
 from rnnpose.geometry import Camera, Pose
 from rnnpose.render.base import Lighting, colour_of_temperature
 from rnnpose.render.pyrender_backend import PyrenderRenderer
-from test_synthetic_data import objects, renderer  # noqa: F401  (the fixtures: three coloured primitives)
+from test_synthetic_data import _dataset, objects, renderer  # noqa: F401  (three coloured primitives, their samples)
 
 P = 64
 FLAT = {f"flat{i}": np.full((40, 60, 3), 30 * i + 10, np.uint8) for i in range(8)}  # eight one-colour "photographs"
@@ -29,11 +29,6 @@ FLAT = {f"flat{i}": np.full((40, 60, 3), 30 * i + 10, np.uint8) for i in range(8
 @pytest.fixture
 def flat_photos(monkeypatch):
     monkeypatch.setattr(photos, "packaged_photos", lambda: FLAT)
-
-
-def _dataset(objects, renderer, split="val", **kwargs) -> SyntheticPoseDataset:
-    return SyntheticPoseDataset(objects, renderer, length=kwargs.pop("length", 6), split=split, patch_size=P,
-                                **kwargs)
 
 
 # -- backgrounds ------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from hydra_helpers import CONF, TINY, composed
-from rnnpose.data_modules.synthetic import NoiseCurriculum, SyntheticPoseDataset
+from rnnpose.data_modules.synthetic import NoiseCurriculum, SampleSettings, SyntheticPoseDataset
 from rnnpose.geometry.perturb import DEEPIM_TRAIN
 from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
 from rnnpose.lightning_modules.schedules import BudgetSchedule, warmup_cosine
@@ -83,9 +83,9 @@ def test_noise_curriculum_grows_along_the_stream():
     curriculum = NoiseCurriculum(start=0.25, samples=100)
     assert [curriculum.scale(i) for i in (0, 50, 100, 1000)] == [0.25, 0.625, 1.0, 1.0]
     objects = builtin_objects(num_points=128)
-    data = SyntheticPoseDataset(objects, PyrenderRenderer(), length=4, split="train", patch_size=64,
-                                noise=DEEPIM_TRAIN, curriculum=NoiseCurriculum(start=0.01, samples=10**6),
-                                occlusion=None)
+    data = SyntheticPoseDataset(objects, PyrenderRenderer(), length=4, split="train",
+                                settings=SampleSettings(patch_size=64, occlusion=None), noise=DEEPIM_TRAIN,
+                                curriculum=NoiseCurriculum(start=0.01, samples=10**6))
 
     def angle(sample):
         R = sample["T_init"][:3, :3].double() @ sample["T_gt"][:3, :3].double().T

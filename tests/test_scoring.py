@@ -13,7 +13,7 @@ from hydra.utils import instantiate
 
 import rnnpose
 from hydra_helpers import composed, group_options
-from rnnpose.data_modules.synthetic import LINEMOD_K, SyntheticPoseDataset
+from rnnpose.data_modules.synthetic import LINEMOD_K, SampleSettings, SyntheticPoseDataset
 from rnnpose.geometry.perturb import PoseNoise
 from rnnpose.hydra_utils import build_refiner
 from rnnpose.objects import builtin_objects
@@ -35,8 +35,8 @@ def test_the_true_pose_scores_above_disturbed_ones_on_synthetic_renders(objects)
     """30 renders (random backgrounds and occluders) at the real frames' pose errors: the true
     pose scores higher than the disturbed one in nearly all, most of them by more than the margin."""
     scorer = EdgeScorer()
-    data = SyntheticPoseDataset(objects, PyrenderRenderer(), 30, split="test", seed=3, patch_size=128,
-                                noise=REAL_LIKE, distance=(0.7, 1.1))
+    data = SyntheticPoseDataset(objects, PyrenderRenderer(), 30, split="test",
+                                settings=SampleSettings(seed=3, patch_size=128, distance=(0.7, 1.1)), noise=REAL_LIKE)
     margins = []
     for i in range(len(data)):
         sample = data[i]

@@ -8,11 +8,12 @@ from torch.utils.data import DataLoader
 
 from rnnpose.data_modules.augment import PhotometricAugmentation
 from rnnpose.data_modules.gt_poses import sample_gt_pose, upper_hemisphere_rotation
-from rnnpose.data_modules.synthetic import LINEMOD_K, LINEMOD_SIZE, Occlusion, SampleError, SyntheticPoseDataset
+from rnnpose.data_modules.synthetic import (LINEMOD_K, LINEMOD_SIZE, Occlusion, SampleError, SampleSettings,
+                                            SyntheticPoseDataset)
 from rnnpose.data_modules.synthetic_datamodule import SyntheticDataModule
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import crop_image, zoom_in_window
-from rnnpose.geometry.perturb import PAPER_ROBUST
+from rnnpose.geometry.perturb import DEEPIM_TRAIN, PAPER_ROBUST
 from rnnpose.objects import ObjectModel, ObjectRegistry
 from rnnpose.render.base import Lighting
 from rnnpose.render.pyrender_backend import PyrenderRenderer
@@ -42,9 +43,10 @@ def renderer() -> PyrenderRenderer:
     return PyrenderRenderer(Lighting(ambient=(0.3, 0.7), num_directional=1))
 
 
-def _dataset(objects, renderer, split="val", **kwargs) -> SyntheticPoseDataset:
-    return SyntheticPoseDataset(objects, renderer, length=kwargs.pop("length", 6), split=split, patch_size=P,
-                                **kwargs)
+def _dataset(objects, renderer, split="val", length=6, noise=DEEPIM_TRAIN, augmentation=None,
+             **settings) -> SyntheticPoseDataset:
+    return SyntheticPoseDataset(objects, renderer, length, split, SampleSettings(patch_size=P, **settings), noise=noise,
+                                augmentation=augmentation)
 
 
 def test_sample_schema(objects, renderer):
@@ -164,8 +166,6 @@ def test_datamodule_batches(objects):
 def test_perturb_configs_match_the_samplers():
     from hydra import compose, initialize_config_module
     from hydra.utils import instantiate
-
-    from rnnpose.geometry.perturb import DEEPIM_TRAIN
 
     with initialize_config_module("rnnpose.conf", version_base="1.3"):
         for name, expected in (("deepim_train", DEEPIM_TRAIN), ("paper_robust", PAPER_ROBUST)):

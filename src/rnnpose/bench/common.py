@@ -81,12 +81,13 @@ def synthetic_batch(batch_size: int, patch_size: int, device: torch.device | str
                     object_name: str | None = None):
     """(batch of fixed synthetic samples of the built-in objects, or of one of them, on `device`, their
     registry, a renderer)."""
-    from rnnpose.data_modules.synthetic import SyntheticPoseDataset
+    from rnnpose.data_modules.synthetic import SampleSettings, SyntheticPoseDataset
     from rnnpose.objects import builtin_objects
     from rnnpose.render.pyrender_backend import PyrenderRenderer
 
     objects = builtin_objects(num_points=num_points, names=None if object_name is None else [object_name])
     renderer = PyrenderRenderer()
-    dataset = SyntheticPoseDataset(objects, renderer, length=batch_size, split="val", patch_size=patch_size)
+    dataset = SyntheticPoseDataset(objects, renderer, length=batch_size, split="val",
+                                   settings=SampleSettings(patch_size=patch_size))
     batch = torch.utils.data.default_collate([dataset[i] for i in range(batch_size)])
     return {k: v.to(device) for k, v in batch.items()}, objects, renderer
