@@ -39,6 +39,8 @@ def chosen_checkpoint(job: Job) -> Path:
 def occluded_data(config: dict, prob: float, max_coverage: float | None) -> dict:
     """The job's data configuration with an occluder drawn for every sample."""
     data = copy.deepcopy(config["data"])
+    for key in data.pop("_inputs_", []):  # a job saved when synthetic_bop / _meshes kept keys beside `objects`
+        data.pop(key, None)
     if not isinstance(data.get("occlusion"), dict):
         raise ValueError(f"data.occlusion is {data.get('occlusion')!r} in this job: its data draws no occluders")
     data["occlusion"]["prob"] = prob

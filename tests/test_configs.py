@@ -159,10 +159,10 @@ def test_data_option_instantiates(data, tmp_path, mesh_dir, request):
     if data in SYNTHETIC:
         overrides = [*QUICK, f"data={data}"]
         if data in ("synthetic_bop", "lmo_realistic", "lmo_heldout"):
-            overrides += [f"data.models_dir={lmo_sample / 'models'}",
-                          f"data.eval_models_dir={lmo_sample / 'models_eval'}", "data.obj_ids=[1,5]"]
+            overrides += [f"data.objects.models_dir={lmo_sample / 'models'}",
+                          f"data.objects.eval_models_dir={lmo_sample / 'models_eval'}", "data.objects.obj_ids=[1,5]"]
         if data == "synthetic_meshes":
-            overrides += [f"data.mesh_dir={mesh_dir}", "data.symmetric=[tin]"]
+            overrides += [f"data.objects.folder={mesh_dir}", "data.objects.symmetric=[tin]"]
     else:  # a real dataset (its own keys): only the batch settings are made tiny
         overrides = ["+experiment=quickstart", *(o for o in TINY if not o.startswith("data.")), f"data={data}",
                      "data.batch_size=2", "data.num_workers=0"]
@@ -186,8 +186,8 @@ def test_lmo_heldout_is_the_training_generators_test_split_at_the_real_coarse_no
     with composed("evaluate", overrides, tmp_path) as cfg:
         assert cfg.data.test_size == 128
         assert instantiate(cfg.data.test_noise) == LMO_COARSE
-        assert os.path.samefile(cfg.data.models_dir, f"{lmo_sample}/models")  # the same folder, however spelled
-        cfg.data.test_size, cfg.data.num_workers, cfg.data.obj_ids = 2, 0, [1, 5]
+        assert os.path.samefile(cfg.data.objects.models_dir, f"{lmo_sample}/models")  # the same folder, however spelled
+        cfg.data.test_size, cfg.data.num_workers, cfg.data.objects.obj_ids = 2, 0, [1, 5]
         first, second = (instantiate_datamodule(cfg.data) for _ in range(2))
     assert first.objects.names == ["obj_000001", "obj_000005"]
     test, again, val = first.dataset("test"), second.dataset("test"), first.dataset("val")
@@ -320,14 +320,13 @@ def test_typos_fail_with_hydras_error(override, error, name, tmp_path):
             pass
 
 
-def test_datamodule_wiring_keys_are_not_passed(tmp_path, lmo_sample):
-    with composed("train", [*QUICK, "data=synthetic_bop", f"data.models_dir={lmo_sample / 'models'}",
-                            "data.obj_ids=[1]"], tmp_path) as cfg:
-        assert cfg.data.objects.models_dir == str(lmo_sample / "models")
-        datamodule = instantiate_datamodule(cfg.data)
+def test_the_objects_node_takes_the_models_folder(tmp_path, lmo_sample):
+    with composed("train", [*QUICK, "data=synthetic_bop", f"data.objects.models_dir={lmo_sample / 'models'}",
+                            "data.objects.obj_ids=[1]"], tmp_path) as cfg:
+        datamodule = instantiate(cfg.data)
     assert datamodule.objects.names == ["obj_000001"]
     with composed("train", ["data=synthetic_bop"], tmp_path) as cfg:
-        with pytest.raises((MissingMandatoryValue, InterpolationToMissingValueError), match="data.models_dir"):
+        with pytest.raises((MissingMandatoryValue, InterpolationToMissingValueError), match="data.objects.models_dir"):
             instantiate_datamodule(cfg.data)
 
 

@@ -98,8 +98,8 @@ def test_unknown_units_list_the_accepted_ones(tmp_path, units):
 def test_synthetic_meshes_config_takes_units(tmp_path):
     trimesh.creation.box((100.0, 60.0, 40.0)).export(tmp_path / "block.ply")
     cfg = OmegaConf.load(REPO / "conf" / "data" / "synthetic_meshes.yaml")
-    assert cfg.units == "m" and "mesh_scale" not in cfg and "units" in cfg._inputs_
-    cfg.mesh_dir, cfg.units, cfg.objects.num_points = str(tmp_path), "mm", 16
+    assert cfg.objects.units == "m" and "mesh_scale" not in cfg.objects
+    cfg.objects.folder, cfg.objects.units, cfg.objects.num_points = str(tmp_path), "mm", 16
     registry = instantiate(cfg.objects)()
     np.testing.assert_allclose(registry[0].mesh.extents, [0.1, 0.06, 0.04])
 

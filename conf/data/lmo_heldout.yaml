@@ -10,8 +10,9 @@ defaults:
   - /perturb@test_noise: lmo_coarse
   - _self_
 
-models_dir: ${oc.env:RNNPOSE_LMO_SAMPLE,${paths.data_dir}/lmo_sample}/models
-eval_models_dir: ${oc.env:RNNPOSE_LMO_SAMPLE,${paths.data_dir}/lmo_sample}/models_eval
+objects:
+  models_dir: ${oc.env:RNNPOSE_LMO_SAMPLE,${paths.data_dir}/lmo_sample}/models
+  eval_models_dir: ${oc.env:RNNPOSE_LMO_SAMPLE,${paths.data_dir}/lmo_sample}/models_eval
 test_size: 128
 batch_size: 4
 num_workers: 1

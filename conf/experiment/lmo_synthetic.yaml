@@ -16,8 +16,9 @@ defaults:
 task_name: lmo_synthetic
 
 data:
-  models_dir: ${paths.data_dir}/lmo_sample/models
-  eval_models_dir: ${paths.data_dir}/lmo_sample/models_eval
+  objects:
+    models_dir: ${paths.data_dir}/lmo_sample/models
+    eval_models_dir: ${paths.data_dir}/lmo_sample/models_eval
   train_size: 2000
   val_size: 64
   test_size: 128

@@ -4,7 +4,7 @@ beside the initial poses (identity) and the oracle with the same loop.
     python -m rnnpose.diagnose refiner=classical data=lmo_sample
     python -m rnnpose.diagnose refiner=learned ckpt_path=PATH data=lmo_sample
     python -m rnnpose.diagnose refiner=learned ckpt_path=PATH data=synthetic_bop \\
-        data.models_dir=PATH/models split=val perturb@data.eval_noise=NOISE      # a synthetic held-out set
+        data.objects.models_dir=PATH/models split=val perturb@data.eval_noise=NOISE   # a synthetic held-out set
 
 Prints and writes in the run directory `iterations.md` (per object at the end of each cycle, the
 first iteration's flow slope and correlation against the pose-induced flow and its median depth

@@ -24,7 +24,6 @@ from omegaconf.errors import InterpolationToMissingValueError, MissingMandatoryV
 
 log = logging.getLogger(__name__)
 
-INPUTS_KEY = "_inputs_"  # data configs list here the keys that only feed interpolations
 PATCH_KEYS = ("patch_size", "patch_padding")
 # Set by Lightning's DDP launcher in the parent process; left over, they would make the next
 # job of a multirun reuse this job's rendezvous port.
@@ -62,13 +61,9 @@ def overridden_keys(*keys: str) -> list[str]:
 
 
 def instantiate_datamodule(cfg: DictConfig, **settings):
-    """The DataModule of a `data/` config, with `settings` in place of its keys of the same names;
-    keys listed in `_inputs_` (e.g. `models_dir`) feed the config's interpolations and are not
-    passed to the DataModule. A missing mandatory value (`???`, e.g. `data.models_dir`) raises an
-    error naming it."""
+    """The DataModule of a `data/` config, with `settings` in place of its keys of the same names.
+    A missing mandatory value (`???`, e.g. `data.objects.models_dir`) raises an error naming it."""
     container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
-    for key in container.pop(INPUTS_KEY, []):
-        container.pop(key, None)
     return instantiate({**container, **settings})
 
 
