@@ -41,7 +41,6 @@ from PIL import Image  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.geometry import checked_K  # noqa: E402
 from rnnpose.hydra_utils import build_refiner, overridden_keys, select_device  # noqa: E402
 from rnnpose.objects import (  # noqa: E402
     BopEstimate,
@@ -50,17 +49,14 @@ from rnnpose.objects import (  # noqa: E402
     bop_object_id,
     bop_object_name,
     log_rejected,
-    pose_from_bop,
     read_bop_results,
 )
 from rnnpose.objects.bop import MM_TO_M  # noqa: E402
-from rnnpose.objects.files import read_json  # noqa: E402
-from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M  # noqa: E402
+from rnnpose.objects.bop_format import read_camera, read_init_pose, write_bop_csv  # noqa: E402
 from rnnpose.refiner import Refiner, RefineResult  # noqa: E402
 from rnnpose.scoring.hypotheses import best_scored, scored_rows  # noqa: E402
 
 log = logging.getLogger(__name__)
-BOP_COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
 
 # --- BOP mode -------------------------------------------------------------------------------
@@ -218,20 +214,6 @@ def check_output(output: Path, input_path: Path | None = None, key: str = "outpu
             break
 
 
-def write_bop_csv(path: Path, rows: list[tuple[BopEstimate, np.ndarray, float]]) -> Path:
-    """A BOP results CSV of `(initial row, refined 4 x 4 pose in metres, seconds of its image)`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(BOP_COLUMNS)
-        for row, T, seconds in rows:
-            R = " ".join(f"{v:.12g}" for v in T[:3, :3].reshape(-1))
-            t = " ".join(f"{v / MM_TO_M:.9g}" for v in T[:3, 3])
-            writer.writerow([row.scene_id, row.im_id, row.obj_id, f"{row.score:.6g}", R, t, f"{seconds:.4f}"])
-    return path
-
-
 def _ground_truth(folder: BopFolder, row: BopEstimate) -> np.ndarray:
     instances = [g for g in folder.ground_truth(row.scene_id).get(row.im_id, []) if g.obj_id == row.obj_id]
     if len(instances) != 1:
@@ -241,50 +223,6 @@ def _ground_truth(folder: BopFolder, row: BopEstimate) -> np.ndarray:
 
 
 # --- single mode ----------------------------------------------------------------------------
-def read_camera(path: Path) -> tuple[np.ndarray, tuple[int, int] | None]:
-    """K (3 x 3) from a BOP `camera.json` (`fx, fy, cx, cy`) or a `scene_camera.json` entry (`cam_K`),
-    and the image size (width, height) where the file gives it."""
-    data = read_json(path, "camera file")
-    if isinstance(data, dict) and "cam_K" not in data and data and all(k.isdigit() for k in data):
-        raise ValueError(f"{path}: a whole scene_camera.json ({len(data)} images); give camera= one entry of it, "
-                         "{\"cam_K\": [...]}, in a file of its own (or a BOP camera.json)")
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: not a BOP camera file (a JSON object with fx, fy, cx, cy or cam_K)")
-    size = (int(data["width"]), int(data["height"])) if "width" in data and "height" in data else None
-    if "cam_K" in data:
-        return checked_K(np.asarray(data["cam_K"], dtype=np.float64).reshape(3, 3), f"{path}: cam_K"), size
-    try:
-        K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], dtype=np.float64)
-    except KeyError as err:
-        raise ValueError(f"{path}: not a BOP camera file (needs fx, fy, cx, cy or cam_K; missing {err})") from None
-    return checked_K(K, str(path)), size
-
-
-def read_init_pose(path: Path) -> np.ndarray:
-    """An initial pose: JSON 4 x 4 in metres (a list, or {"T_m2c": ...}), a BOP pose in mm (JSON with
-    `cam_R_m2c`/`cam_t_m2c` or `R`/`t`), or a one-row BOP results CSV (mm)."""
-    path = Path(path)
-    if path.suffix.lower() == ".csv":
-        results = read_bop_results(path)
-        if len(results.estimates) != 1:
-            raise ValueError(f"{path}: a single-mode initial pose needs exactly one valid row, "
-                             f"found {len(results.estimates)} ({len(results.rejected)} rejected)")
-        return results.estimates[0].T_m2c
-    data = read_json(path, "initial pose file")
-    if isinstance(data, dict) and ("cam_R_m2c" in data or "R" in data):
-        R, t = data.get("cam_R_m2c", data.get("R")), data.get("cam_t_m2c", data.get("t"))
-        return pose_from_bop(np.asarray(R, dtype=np.float64).reshape(-1), np.asarray(t, dtype=np.float64).reshape(-1))
-    T = np.asarray(data["T_m2c"] if isinstance(data, dict) else data, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{path}: expected a 4 x 4 pose in metres, got shape {T.shape}")
-    distance, (near, far) = float(np.linalg.norm(T[:3, 3])), PLAUSIBLE_DISTANCE_M
-    if np.isfinite(distance) and not near <= distance <= far:
-        raise ValueError(f"{path}: |t| = {distance:.4g} m is implausible for a pose (expected {near:g} to {far:g} m): "
-                         "a 4 x 4 JSON pose is in metres; is its translation in millimetres? (a JSON with "
-                         "cam_R_m2c / cam_t_m2c takes millimetres)")
-    return T
-
-
 def check_image_size(rgb: np.ndarray, K: np.ndarray, size: tuple[int, int] | None, image: Path, camera: Path) -> None:
     """Fail, naming both files, where the camera does not describe the image: its size where the
     camera file gives one, else (a `scene_camera.json` entry) K's principal point, which lies

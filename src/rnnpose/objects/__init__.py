@@ -8,17 +8,12 @@ from rnnpose.objects.bop import (
     read_models_info,
     symmetry_transformations,
 )
-from rnnpose.objects.bop_scenes import (
+from rnnpose.objects.bop_format import (
     BopEstimate,
     BopResults,
     BopTarget,
-    EvalPairs,
     GtInstance,
     RejectedRow,
-    best_estimates,
-    log_rejected,
-    match_estimates,
-    pair_estimates_with_gt,
     pose_from_bop,
     read_bop_results,
     read_bop_results_csv,
@@ -26,6 +21,7 @@ from rnnpose.objects.bop_scenes import (
     read_scene_gt,
     read_test_targets,
 )
+from rnnpose.objects.bop_scenes import EvalPairs, best_estimates, log_rejected, match_estimates, pair_estimates_with_gt
 from rnnpose.objects.bop_folder import BopFolder
 from rnnpose.objects.builtin import BUILTIN_OBJECTS, builtin_objects, builtin_mesh
 from rnnpose.objects.io import Units, concatenate_keeping_visuals, load_mesh, load_mesh_folder

@@ -14,7 +14,7 @@ import numpy as np
 from PIL import Image
 
 from rnnpose.objects.bop import load_bop_models
-from rnnpose.objects.bop_scenes import GtInstance, read_scene_camera, read_scene_gt
+from rnnpose.objects.bop_format import GtInstance, read_scene_camera, read_scene_gt
 from rnnpose.objects.model import DEFAULT_NUM_POINTS
 from rnnpose.objects.registry import ObjectRegistry
 
