@@ -13,11 +13,13 @@ import functools
 from typing import Any, Callable, Mapping
 
 import lightning as L
+from lightning.pytorch.utilities import rank_zero_warn
 import numpy as np
 import torch
 from torch import Tensor
 
 from rnnpose.checkpoint import CHECKPOINT_FORMAT
+from rnnpose.models.record import network_record
 from rnnpose.geometry import Pose
 from rnnpose.losses import RNNPoseLoss
 from rnnpose.models.loop import RefinementLoop
@@ -43,8 +45,8 @@ class RNNPoseModule(L.LightningModule):
             its remaining part is stretched to the new end.
         renderer: the reference renderer; default: a `PyrenderRenderer` made on first use.
         objects: the object registry; default: the DataModule's `objects`, read in `setup`.
-        config: the composed run configuration as a plain dict, saved as a hyperparameter so
-            that a checkpoint can rebuild its network (`rnnpose.Refiner.from_checkpoint`).
+        config: the composed run configuration as a plain dict, saved as a hyperparameter (what a
+            resumed run is compared with; the network itself is saved as its `network_record`).
         patch_size, patch_padding: the observed patch the network is trained on (the DataModule's),
             saved as hyperparameters: the patch `rnnpose.Refiner.from_checkpoint` cuts.
         seed: seeds each step's random choices (the descriptor loss's pixels) together with the
@@ -118,6 +120,10 @@ class RNNPoseModule(L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["rnnpose_format"] = CHECKPOINT_FORMAT
+        try:  # what Refiner.from_checkpoint builds the network from
+            checkpoint["network"] = network_record(self.net)
+        except TypeError as err:  # a module class not marked @recorded: the run configuration rebuilds it
+            rank_zero_warn(f"the checkpoint holds no network record ({err}); it loads through its configuration")
 
     # ------------------------------------------------------------------------------------
     def configure_optimizers(self) -> Any:

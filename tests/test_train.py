@@ -49,7 +49,7 @@ def test_checkpoint_loads_weights_only_resumes_and_evaluates(tmp_path):
     assert checkpoint["global_step"] == 2
     config = checkpoint_config(checkpoint)
     assert config["model"]["field"]["update_block"]["hidden_dim"] == 64 and config["loss"]["w_corr"] == 0.5
-    assert checkpoint["rnnpose_format"] == 2
+    assert checkpoint["rnnpose_format"] == 2 and checkpoint["network"]["settings"]["num_cycles"] == 2
 
     resumed = tmp_path / "resumed"
     _train(resumed, "trainer.max_steps=4", f"ckpt_path={first / 'checkpoints' / 'last.ckpt'}")
@@ -71,7 +71,7 @@ def test_init_from_starts_a_new_run_from_exported_weights(tmp_path):
     _train(tmp_path / "first")
     weights = export_weights(tmp_path / "first" / "checkpoints" / "last.ckpt", tmp_path / "weights" / "small.ckpt")
     exported = torch.load(weights, weights_only=True)
-    assert "optimizer_states" not in exported and "callbacks" not in exported
+    assert "optimizer_states" not in exported and "callbacks" not in exported and "network" in exported
     assert weights.stat().st_size < (tmp_path / "first" / "checkpoints" / "last.ckpt").stat().st_size
     assert Refiner.from_checkpoint(weights).loop.num_cycles == 2  # a shipped file is a checkpoint to the refiner
 

@@ -1,9 +1,12 @@
 """Reading RNNPose checkpoints: plain containers only (`torch.load(weights_only=True)`).
 
 A Lightning checkpoint of `RNNPoseModule` holds the network weights under `state_dict`
-(prefix `net.`), the run's composed configuration, as a plain dict, under
-`hyper_parameters["config"]` (`rnnpose.Refiner.from_checkpoint` rebuilds the network and its patch
-settings from it), and the layout version `rnnpose_format`.
+(prefix `net.`), the network's constructor settings under `network` (`rnnpose.models.record`: the
+classes and their arguments as plain values, what `trained_network` builds the network from), the
+run's composed configuration, as a plain dict, under `hyper_parameters["config"]` (what a resumed
+run is compared with), the patch settings under `hyper_parameters`, and the layout version
+`rnnpose_format`. A checkpoint written before the `network` record has its network rebuilt from the
+configuration's `model` node, through Hydra.
 """
 
 from __future__ import annotations
@@ -13,14 +16,16 @@ from typing import Any
 
 import torch
 
+from rnnpose.models.record import build_network, is_record, network_record
+
 NET_PREFIX = "net."
 # 2: the network is a RefinementLoop around a field estimator (weights under `net.field.`).
 # Format 1 (no `rnnpose_format` entry) held a single RNNPose module; it does not load.
 CHECKPOINT_FORMAT = 2
 
 
-# Network options added after checkpoints were written without them: (the field estimator's
-# _target_, the option, the behaviour those checkpoints were trained with).
+# Network options added after checkpoints were written without them: (the class, the option, the
+# behaviour those checkpoints were trained with).
 ADDED_OPTIONS = (("rnnpose.models.recurrent_field.RecurrentField", "coarse_reset", "cells"),)
 
 
@@ -82,6 +87,44 @@ def trained_network_config(config: dict[str, Any]) -> dict[str, Any]:
     return model
 
 
+def trained_network(checkpoint: dict[str, Any]) -> torch.nn.Module:
+    """The network of a checkpoint, with its weights, in training mode: built from its `network`
+    record, or in a checkpoint written before it had one, from its run configuration (through
+    Hydra). Raises CheckpointError where it has neither."""
+    record = checkpoint.get("network")
+    if record is not None:
+        net = build_network(_with_added_options(record))
+    else:
+        config = checkpoint_config(checkpoint)
+        if config is None or "model" not in config:
+            raise CheckpointError("the checkpoint holds no network record (network) nor configuration "
+                                  "(hyper_parameters.config.model): it was not written by rnnpose.train")
+        try:
+            from hydra.utils import instantiate
+        except ImportError:
+            raise CheckpointError("the checkpoint was written before network records: reading its network "
+                                  "configuration needs Hydra (hydra-core), or export it once with "
+                                  "scripts/export_weights.py, which adds the record") from None
+        net = instantiate(trained_network_config(config))
+    net.load_state_dict(network_state_dict(checkpoint))
+    return net
+
+
+def _with_added_options(record: Any) -> Any:
+    """A network record with the options added since it was written (`ADDED_OPTIONS`) set to the
+    behaviour it was trained with, in every nested record of their class."""
+    if isinstance(record, list):
+        return [_with_added_options(value) for value in record]
+    if not isinstance(record, dict):
+        return record
+    record = {key: _with_added_options(value) for key, value in record.items()}
+    if is_record(record):
+        missing = {key: value for target, key, value in ADDED_OPTIONS
+                   if record["class"] == target and key not in record["settings"]}
+        record["settings"] = {**record["settings"], **missing}
+    return record
+
+
 def network_state_dict(checkpoint: dict[str, Any], prefix: str = NET_PREFIX) -> dict[str, torch.Tensor]:
     """The network's weights: the `state_dict` entries under `prefix`, with the prefix removed."""
     state = {k[len(prefix):]: v for k, v in checkpoint["state_dict"].items() if k.startswith(prefix)}
@@ -140,12 +183,15 @@ def init_weights_from(net: torch.nn.Module, path: str | Path, config: dict[str, 
 
 
 def export_weights(path: str | Path, output: str | Path) -> Path:
-    """Write the network weights of the checkpoint at `path`, with its configuration and format but
-    without optimiser, schedule or callback states, to `output` (what `Refiner.from_checkpoint` and
-    `init_from` read). Returns `output`."""
+    """Write the network weights of the checkpoint at `path`, with its network record, configuration
+    and format but without optimiser, schedule or callback states, to `output` (what
+    `Refiner.from_checkpoint` and `init_from` read). A checkpoint written before the network record
+    gets one. Returns `output`."""
     checkpoint = load_checkpoint(path)
-    kept = {key: checkpoint[key] for key in ("rnnpose_format", "hyper_parameters", "global_step", "epoch",
-                                             "pytorch-lightning_version") if key in checkpoint}
+    kept = {key: checkpoint[key] for key in ("rnnpose_format", "network", "hyper_parameters", "global_step",
+                                             "epoch", "pytorch-lightning_version") if key in checkpoint}
+    if "network" not in kept:
+        kept["network"] = network_record(trained_network(checkpoint))
     kept["state_dict"] = {NET_PREFIX + k: v for k, v in network_state_dict(checkpoint).items()}
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)

@@ -24,7 +24,7 @@ import torch
 import trimesh
 from torch import Tensor
 
-from rnnpose.checkpoint import checkpoint_config, load_checkpoint, network_state_dict, trained_network_config
+from rnnpose.checkpoint import CheckpointError, checkpoint_config, load_checkpoint, trained_network
 from rnnpose.geometry import Camera, Pose, checked_K
 from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
 from rnnpose.initial_view import initial_view, small_view_note, view_problem
@@ -162,17 +162,14 @@ class Refiner:
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", *,
                         patch_size: int | None = None, patch_padding: float | None = None,
                         renderer: Renderer | None = None, scorer: PoseScorer | None = None) -> "Refiner":
-        """The network of a `rnnpose.train` checkpoint, with the patch settings it was trained with
-        (`patch_size`, `patch_padding` override them)."""
-        from hydra.utils import instantiate
-
+        """The network of a `rnnpose.train` checkpoint (or of its exported weights), built from the
+        constructor settings it holds (`rnnpose.checkpoint.trained_network`), with the patch settings
+        it was trained with (`patch_size`, `patch_padding` override them)."""
         checkpoint = load_checkpoint(path)
-        config = checkpoint_config(checkpoint)
-        if config is None or "model" not in config:
-            raise ValueError(f"{path} holds no network configuration (hyper_parameters.config.model): "
-                             "it was not written by rnnpose.train")
-        loop = instantiate(trained_network_config(config))
-        loop.load_state_dict(network_state_dict(checkpoint))
+        try:
+            loop = trained_network(checkpoint)
+        except CheckpointError as err:
+            raise CheckpointError(f"{path}: {err}") from None
         saved = trained_patch(checkpoint)
         refiner = cls(loop.eval(), renderer=renderer, device=device, scorer=scorer,
                       patch_size=saved[0] if patch_size is None else patch_size,

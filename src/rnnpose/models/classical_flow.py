@@ -16,6 +16,7 @@ from rnnpose.geometry import Pose
 from rnnpose.objects.batch import ObjectBatch
 
 from .field import Field, FieldEstimator, FixedField, ReferenceView
+from .record import recorded
 
 _PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
@@ -45,6 +46,7 @@ def dis_flow(reference: Tensor, observed: Tensor, preset: str = "medium") -> Ten
     return flow.to(device=reference.device, dtype=reference.dtype)
 
 
+@recorded
 class DISField(FieldEstimator):
     """OpenCV DIS flow from the reference render to the observed crop (`preset`: ultrafast, fast, medium)."""
 

@@ -13,7 +13,10 @@ from torch import Tensor
 
 from rnnpose.models.kpconv_unet import ObjectPointNet, PointPyramid
 
+from .record import recorded
 
+
+@recorded
 class Context3DEncoder(ObjectPointNet):
     """Per-point context features of an object model: B x N x 3 metres -> B x N x out_dim.
 

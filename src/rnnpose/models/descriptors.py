@@ -18,7 +18,10 @@ from torch import Tensor, nn
 
 from rnnpose.models.kpconv_unet import ObjectPointNet, PointPyramid
 
+from .record import recorded
 
+
+@recorded
 class Descriptor3D(ObjectPointNet):
     """Unit descriptors of object model points: B x N x 3 metres -> B x N x out_dim (L2-normalised).
 
@@ -75,6 +78,7 @@ class _UpBlock(nn.Module):
         return F.relu(self.norm(self.conv(torch.cat([x, skip], dim=1))))
 
 
+@recorded
 class Descriptor2D(nn.Module):
     """Dense unit descriptors of an image: B x 3 x H x W in [0, 1] -> B x out_dim x H x W.
 
@@ -151,6 +155,7 @@ def sample_at(values: Tensor, coords: Tensor) -> Tensor:
     return F.grid_sample(values, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
 
 
+@recorded
 class SimilarityScore(nn.Module):
     """Eq. 3: w(x) = exp(-|1 - <d_M(x), d_I(C(x))>| / sigma) * mask(x), with learnable sigma > 0.
 

@@ -15,6 +15,8 @@ from enum import Enum
 import torch
 from torch import Tensor, nn
 
+from .record import recorded
+
 #: Total downsampling of `BasicEncoder` (three stride-2 layers).
 STRIDE = 8
 
@@ -77,6 +79,7 @@ class ResidualBlock(nn.Module):
         return self.relu(self.skip(x) + y)
 
 
+@recorded
 class BasicEncoder(nn.Module):
     """RAFT's basic encoder: `B x 3 x H x W` image in [0, 1] -> `B x output_dim x H/8 x W/8`.
 
@@ -149,6 +152,7 @@ def split_context(features: Tensor, hidden_dim: int) -> tuple[Tensor, Tensor]:
     return torch.tanh(hidden), torch.relu(context)
 
 
+@recorded
 class ContextEncoder2D(nn.Module):
     """RAFT's context network on the reference image, for the `2d_context` ablation.
 

@@ -30,6 +30,7 @@ from rnnpose.solver.lm import solve
 
 from .field import FieldEstimator
 from .outputs import CycleOutput, IterationOutput, RefinerOutput
+from .record import recorded
 
 MIN_DEPTH = 0.05  # metres: a pose estimate must keep the object's origin in front of this plane
 STRIDE = 8  # crop sides are multiples of the 1/8 feature grid
@@ -42,6 +43,7 @@ class GradientMode(str, enum.Enum):
     THROUGH_CYCLE = "through_cycle"  # the LM starts from the previous estimate with its gradient
 
 
+@recorded
 class RefinementLoop(nn.Module):
     """Render, estimate a field, solve, repeat.
 

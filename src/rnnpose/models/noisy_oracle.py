@@ -31,6 +31,7 @@ from rnnpose.objects.batch import ObjectBatch
 
 from .field import Field, FixedField, ReferenceView
 from .oracle_field import OracleField
+from .record import recorded
 
 STRIDE = 8  # the feature grid of the learned field
 LIKE_OURS_SLOPE, LIKE_OURS_CORRELATION = 0.12, 0.25
@@ -44,6 +45,7 @@ class FieldError(str, enum.Enum):
     LIKE_OURS = "like_ours"
 
 
+@recorded
 class NoisyOracleField(OracleField):
     """The ground-truth field plus a `FieldError` of `size` pixels (see the module doc)."""
 

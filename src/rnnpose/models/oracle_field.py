@@ -9,8 +9,10 @@ from rnnpose.geometry.fields import ground_truth_flow
 from rnnpose.objects.batch import ObjectBatch
 
 from .field import Field, FieldEstimator, FixedField, ReferenceView
+from .record import recorded
 
 
+@recorded
 class OracleField(FieldEstimator):
     """`pi(T_gt T_ref^-1 X_ref) - x` on the rendered foreground, every pixel weighted equally."""
 

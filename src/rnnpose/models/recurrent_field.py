@@ -33,6 +33,7 @@ from .descriptors import Descriptor2D, Descriptor3D, SimilarityScore
 from .encoder import BasicEncoder, ContextEncoder2D
 from .field import CycleField, Field, FieldEstimator, ReferenceView
 from .pyramid_cache import PyramidCache
+from .record import recorded
 from .update import UpdateBlock, upsample_flow
 
 STRIDE = 8  # feature maps are at 1/8 of the crop resolution
@@ -80,6 +81,7 @@ def fast_bf16(device: torch.device) -> bool:
     return False
 
 
+@recorded
 class RecurrentField(FieldEstimator):
     """The recurrent correspondence-field network.
 

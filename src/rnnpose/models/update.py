@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .record import recorded
+
 
 def _conv_relu(in_channels: int, out_channels: int, kernel: int) -> list[nn.Module]:
     return [nn.Conv2d(in_channels, out_channels, kernel, padding=kernel // 2), nn.ReLU(inplace=True)]
@@ -98,6 +100,7 @@ class UpdateOutput(NamedTuple):
     mask: Tensor | None  # B x (factor^2 * 9) x h x w convex upsampling logits; None without the mask head
 
 
+@recorded
 class UpdateBlock(nn.Module):
     """RAFT `BasicUpdateBlock` with a context input of any width (`context_dim` may be 0).
 
