@@ -74,18 +74,6 @@ def test_evaluate_uses_the_trained_patch_size_unless_told(checkpoint, tmp_path, 
     assert (tmp_path / "a" / "per_instance.csv").is_file() and list((tmp_path / "a" / "overlays").glob("*.png"))
 
 
-def test_checkpoints_without_patch_hyperparameters_still_load(checkpoint, tmp_path):
-    """A checkpoint written before the patch settings were the network's hyperparameters: its run's
-    data configuration gives them."""
-    saved = torch.load(checkpoint, weights_only=True)
-    assert (saved["hyper_parameters"]["patch_size"], saved["hyper_parameters"]["patch_padding"]) == (64, 0.5)
-    del saved["hyper_parameters"]["patch_size"], saved["hyper_parameters"]["patch_padding"]
-    old = tmp_path / "old.ckpt"
-    torch.save(saved, old)
-    refiner = rnnpose.Refiner.from_checkpoint(old)
-    assert (refiner.patch_size, refiner.patch_padding) == (64, 0.5) and refiner.checkpoint == old
-
-
 def test_a_refiner_leaves_the_network_in_the_mode_it_found(checkpoint):
     refiner = rnnpose.Refiner.from_checkpoint(checkpoint)
     refiner.loop.train()

@@ -24,7 +24,7 @@ import torch
 import trimesh
 from torch import Tensor
 
-from rnnpose.checkpoint import CheckpointError, checkpoint_config, load_checkpoint, trained_network
+from rnnpose.checkpoint import CheckpointError, load_checkpoint, trained_network
 from rnnpose.geometry import Camera, Pose, checked_K
 from rnnpose.geometry.crops import PATCH_PADDING, PATCH_SIZE, observed_patch
 from rnnpose.initial_view import initial_view, small_view_note, view_problem
@@ -385,16 +385,10 @@ class Refiner:
 
 def trained_patch(checkpoint: dict) -> tuple[int, float]:
     """(patch_size, patch_padding) a checkpoint's network was trained with: its hyperparameters
-    (`RNNPoseModule`'s); in a checkpoint written before they were, its run's `data` configuration;
-    the defaults where neither has them."""
+    (`RNNPoseModule`'s), the defaults where the module was given none."""
     hparams = checkpoint.get("hyper_parameters") or {}
-    data = (checkpoint_config(checkpoint) or {}).get("data") or {}
-
-    def saved(key: str, default):
-        value = hparams.get(key)
-        return data.get(key, default) if value is None else value
-
-    return int(saved("patch_size", PATCH_SIZE)), float(saved("patch_padding", PATCH_PADDING))
+    size, padding = hparams.get("patch_size"), hparams.get("patch_padding")
+    return int(PATCH_SIZE if size is None else size), float(PATCH_PADDING if padding is None else padding)
 
 
 def units_hint(model: ObjectModel, T_init: Tensor) -> str:
