@@ -23,7 +23,7 @@ from rnnpose.objects import (
     bop_object_name,
     load_bop_models,
     pair_estimates_with_gt,
-    read_bop_results_csv,
+    read_bop_results,
     read_scene_camera,
     read_scene_gt,
     read_test_targets,
@@ -54,7 +54,7 @@ def lmo(lmo_sample):
 
 
 def _pairs(lmo, csv_name, targets=None):
-    estimates = best_estimates(read_bop_results_csv(lmo["init"] / csv_name))
+    estimates = best_estimates(read_bop_results(lmo["init"] / csv_name).estimates)
     pairs = pair_estimates_with_gt(lmo["gt"], estimates, targets)
     obj_index = torch.tensor([lmo["registry"].index(bop_object_name(i)) for i in pairs.obj_id])
     return pairs, obj_index

@@ -22,7 +22,7 @@ from rnnpose.objects import (
     load_mesh,
     load_mesh_folder,
     pair_estimates_with_gt,
-    read_bop_results_csv,
+    read_bop_results,
     read_scene_camera,
     read_scene_gt,
     read_test_targets,
@@ -298,7 +298,7 @@ def test_scene_files(lmo_sample):
 
 
 def test_results_csv_best_estimate_and_pairing(lmo_sample, tmp_path):
-    rows = read_bop_results_csv(lmo_sample / "init_poses" / "megapose_lmo-test.csv")
+    rows = read_bop_results(lmo_sample / "init_poses" / "megapose_lmo-test.csv").estimates
     best = best_estimates(rows)
     assert len(best) < len(rows)
     for est in rows:
@@ -312,4 +312,4 @@ def test_results_csv_best_estimate_and_pairing(lmo_sample, tmp_path):
     np.testing.assert_array_equal(missing, np.broadcast_to(np.eye(4), missing.shape))
     bad = tmp_path / "bad.csv"
     bad.write_text("scene_id,im_id,obj_id,score,R,t,time\n2,3,1,0.5,1 0 0,0 0 0,-1\n")
-    assert read_bop_results_csv(bad) == []  # the malformed row is rejected, not raised (test_results_csv.py)
+    assert read_bop_results(bad).estimates == []  # the malformed row is rejected, not raised (test_results_csv.py)

@@ -232,7 +232,6 @@ def test_default_lighting_is_deterministic_and_leaves_the_global_rng(renderer, t
 
 def test_random_lighting_is_seeded(torus):
     lighting = Lighting(ambient=(0.2, 0.6), num_directional=2, num_point=2)
-    assert lighting.is_random and not Lighting().is_random
     T, K = small_view(torus)
     r = PyrenderRenderer(lighting)
     a = r.render([torus], T, K, (64, 64), generator=torch.Generator().manual_seed(1)).rgb

@@ -15,7 +15,6 @@ from rnnpose.objects import (
     load_bop_models,
     match_estimates,
     read_bop_results,
-    read_bop_results_csv,
 )
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time"
@@ -132,7 +131,7 @@ def test_every_row_is_read_and_line_numbers_count_blank_lines(tmp_path):
     assert [e.im_id for e in results.estimates] == [1, 3]
     assert [(r.line, r.key) for r in results.rejected] == [(4, (2, 2, 1)), (6, (2, 4, 1))]
     np.testing.assert_allclose(results.estimates[0].T_m2c[:3, 3], [0.01, -0.02, 0.8])
-    assert [e.im_id for e in read_bop_results_csv(path)] == [1, 3]  # the valid rows only
+    assert [e.im_id for e in read_bop_results(path).estimates] == [1, 3]  # the valid rows only
 
 
 def test_a_wrong_header_is_still_an_error(tmp_path):

@@ -155,12 +155,6 @@ def read_bop_results(path: str | Path) -> BopResults:
     return BopResults(path, estimates, rejected)
 
 
-def read_bop_results_csv(path: str | Path) -> list[BopEstimate]:
-    """The valid rows of a BOP results CSV, in file order (poses in metres); see `read_bop_results`
-    for the rejected ones and why."""
-    return read_bop_results(path).estimates
-
-
 def _row_key(row: list[str]) -> ImageObjectKey | None:
     try:
         return (int(row[0]), int(row[1]), int(row[2]))

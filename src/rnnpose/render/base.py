@@ -152,11 +152,6 @@ class Lighting:
             raise ValueError(f"Lighting: num_point must be in [0, {MAX_LIGHTS_PER_KIND}], "
                              f"got {self.num_point}")
 
-    @property
-    def is_random(self) -> bool:
-        return (self.num_directional > 0 or self.num_point > 0 or self.colour_temperature is not None
-                or any(lo != hi for lo, hi in (self.ambient, self.camera_light)))
-
     def sample(self, center: Tensor, generator: torch.Generator | None = None) -> LightSample:
         """Lights for one render of an object whose origin is at `center` (3, camera frame)."""
         center = center.detach().to(torch.float64).cpu()
