@@ -13,17 +13,17 @@ import functools
 from typing import Any, Callable, Mapping
 
 import lightning as L
-from lightning.pytorch.utilities import rank_zero_warn
 import numpy as np
 import torch
+from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor
 
 from rnnpose.checkpoint import CHECKPOINT_FORMAT
-from rnnpose.models.record import network_record
 from rnnpose.geometry import Pose
 from rnnpose.losses import RNNPoseLoss
 from rnnpose.models.loop import RefinementLoop
 from rnnpose.models.outputs import RefinerOutput
+from rnnpose.models.record import network_record
 from rnnpose.objects.batch import ObjectBatch
 from rnnpose.objects.registry import ObjectRegistry
 from rnnpose.render.base import Renderer

@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 import rnnpose
 from hydra_helpers import REPO, TINY, composed
 from rnnpose.checkpoint import export_weights, load_checkpoint, trained_network
+from rnnpose.models import OracleField, RefinementLoop
 from rnnpose.models.record import RECORD_VERSION, build_network, network_record
 from rnnpose.train import train
 
@@ -148,3 +149,21 @@ def test_importing_the_refiner_imports_no_config_framework():
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.strip() == "[]"
 
+
+
+class UnrecordedField(OracleField):
+    """A field estimator subclass that is not marked @recorded."""
+
+
+def test_a_network_that_cannot_be_recorded_is_saved_without_its_record():
+    from rnnpose.lightning_modules.rnnpose_module import RNNPoseModule
+    from rnnpose.losses import RNNPoseLoss
+
+    net = RefinementLoop(field=UnrecordedField(), crop_size=32)
+    with pytest.raises(TypeError, match="UnrecordedField cannot be recorded"):
+        network_record(net)
+    module = RNNPoseModule(net, RNNPoseLoss(), optimizer=torch.optim.Adam)
+    checkpoint: dict = {}
+    with pytest.warns(UserWarning, match="no network record"):
+        module.on_save_checkpoint(checkpoint)
+    assert checkpoint == {"rnnpose_format": 2}  # it loads through its run configuration

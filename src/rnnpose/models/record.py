@@ -35,20 +35,22 @@ def recorded(cls: T) -> T:
     """Mark a module class whose instances keep their constructor arguments (`network_record`).
     A subclass records only where it is marked itself."""
     init = cls.__init__
+    signature = inspect.signature(init)
+    self_name = next(iter(signature.parameters))
 
     @functools.wraps(init)
     def __init__(self, *args, **kwargs) -> None:
         init(self, *args, **kwargs)
-        if type(self) is cls:
-            bound = inspect.signature(init).bind(self, *args, **kwargs)
-            given = dict(bound.arguments)
-            given.pop(next(iter(inspect.signature(init).parameters)))  # self
-            for name, param in inspect.signature(init).parameters.items():
-                if param.kind is param.VAR_KEYWORD:
-                    given.update(given.pop(name, {}))
-                elif param.kind is param.VAR_POSITIONAL and given.pop(name, ()):
-                    raise TypeError(f"{cls.__name__}: positional *{name} cannot be recorded")
-            object.__setattr__(self, _SETTINGS, {**_defaults(cls), **given})
+        if type(self) is not cls:  # a subclass's own constructor records it
+            return
+        given = signature.bind(self, *args, **kwargs).arguments
+        del given[self_name]
+        for name, param in signature.parameters.items():
+            if param.kind is param.VAR_KEYWORD:
+                given.update(given.pop(name, {}))
+            elif param.kind is param.VAR_POSITIONAL and given.pop(name, ()):
+                raise TypeError(f"{cls.__name__}: positional *{name} cannot be recorded")
+        object.__setattr__(self, _SETTINGS, {**_defaults(cls), **given})
 
     cls.__init__ = __init__
     cls._recorded = cls
