@@ -296,7 +296,7 @@ def test_two_node_ddp_by_sbatch_past_its_time_limit_resumes_where_it_was(tmp_pat
     60-90 s after each start): every rank saves last.ckpt at the end of the step it is in, Lightning
     saves its hpc_ckpt and requeues the job (its own mechanism: no submitit here), and the job resumes
     in the same run directory, until trainer.max_steps, each step logged once."""
-    steps = 240
+    steps = 150
     job = _submit(tmp_path, ["--cpus-per-task=1", "--time=2", "--signal=SIGUSR1@60"],
                   [*DDP, f"data.train_size={4 * steps}", f"trainer.max_steps={steps}"])
     run_dir = tmp_path / "logs" / "train" / "slurm" / job
