@@ -28,11 +28,11 @@ from rnnpose.render.base import Renderer
 from rnnpose.solver.damping import Damping
 from rnnpose.solver.lm import solve
 
+from .encoder import STRIDE  # crop sides are multiples of the 1/8 feature grid
 from .field import FieldEstimator
 from .outputs import CycleOutput, IterationOutput, RefinerOutput
 
 MIN_DEPTH = 0.05  # metres: a pose estimate must keep the object's origin in front of this plane
-STRIDE = 8  # crop sides are multiples of the 1/8 feature grid
 
 
 class GradientMode(str, enum.Enum):

@@ -29,10 +29,10 @@ from rnnpose.geometry import Pose
 from rnnpose.geometry.fields import ground_truth_flow, pixel_grid
 from rnnpose.objects.batch import ObjectBatch
 
+from .encoder import STRIDE  # the feature grid of the learned field
 from .field import Field, FixedField, ReferenceView
 from .oracle_field import OracleField
 
-STRIDE = 8  # the feature grid of the learned field
 LIKE_OURS_SLOPE, LIKE_OURS_CORRELATION = 0.12, 0.25
 
 

@@ -30,12 +30,10 @@ from rnnpose.render.features import render_features
 from .context3d import Context3DEncoder, split_context
 from .correlation import CorrelationPyramid
 from .descriptors import Descriptor2D, Descriptor3D, SimilarityScore
-from .encoder import BasicEncoder, ContextEncoder2D
+from .encoder import STRIDE, BasicEncoder, ContextEncoder2D
 from .field import CycleField, Field, FieldEstimator, ReferenceView
 from .pyramid_cache import PyramidCache
 from .update import UpdateBlock, upsample_flow
-
-STRIDE = 8  # feature maps are at 1/8 of the crop resolution
 
 
 class ContextMode(str, enum.Enum):
