@@ -371,3 +371,14 @@ def test_openmp_wait_policy_follows_the_machine_load(monkeypatch):
     assert runtime.choose_openmp_wait_policy() == "PASSIVE"
     monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # a setting of the user's is kept
     assert runtime.choose_openmp_wait_policy() == "ACTIVE"
+
+
+@pytest.mark.parametrize("entry", ["train", "evaluate", "refine", "diagnose", "bench/__main__"])
+def test_entry_points_choose_the_wait_policy_before_torch(entry):
+    import ast
+
+    tree = ast.parse((REPO / "src" / "rnnpose" / f"{entry}.py").read_text())
+    imports = [node for node in tree.body if isinstance(node, ast.Import | ast.ImportFrom)]
+    first = [node for node in imports if getattr(node, "module", None) != "__future__"
+             and not (isinstance(node, ast.Import) and node.names[0].name in ("argparse", "os", "sys"))][0]
+    assert isinstance(first, ast.Import) and first.names[0].name == "rnnpose.runtime"

@@ -16,21 +16,19 @@ iteration). `beside=[...]` names the refiners run beside it (identity, oracle, c
 
 from __future__ import annotations
 
-from rnnpose.runtime import choose_openmp_wait_policy
+import rnnpose.runtime  # noqa: F401  (before torch: chooses OpenMP's wait policy)
 
-choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
+import json
+import logging
+from pathlib import Path
 
-import json  # noqa: E402
-import logging  # noqa: E402
-from pathlib import Path  # noqa: E402
+import hydra
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
 
-import hydra  # noqa: E402
-import lightning as L  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
-
-import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.diagnostics import (  # noqa: E402
+import rnnpose.conf  # noqa: F401  (registers the config resolvers)
+from rnnpose.diagnostics import (
     Trajectories,
     collect,
     first_iteration,
@@ -38,17 +36,17 @@ from rnnpose.diagnostics import (  # noqa: E402
     report,
     write_instances,
 )
-from rnnpose.evaluate import check_scorer  # noqa: E402
-from rnnpose.evaluation import split_loader  # noqa: E402
-from rnnpose.hydra_utils import (  # noqa: E402
+from rnnpose.evaluate import check_scorer
+from rnnpose.evaluation import split_loader
+from rnnpose.hydra_utils import (
     build_refiner,
     choice,
     instantiate_datamodule,
     select_device,
     trained_patch_settings,
 )
-from rnnpose.models.loop import RefinementLoop  # noqa: E402
-from rnnpose.refiner import BASELINES, Refiner  # noqa: E402
+from rnnpose.models.loop import RefinementLoop
+from rnnpose.refiner import BASELINES, Refiner
 
 log = logging.getLogger(__name__)
 

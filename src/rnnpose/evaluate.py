@@ -13,20 +13,18 @@ was trained with unless given on the command line.
 
 from __future__ import annotations
 
-from rnnpose.runtime import choose_openmp_wait_policy
+import rnnpose.runtime  # noqa: F401  (before torch: chooses OpenMP's wait policy)
 
-choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
+import logging
+from pathlib import Path
 
-import logging  # noqa: E402
-from pathlib import Path  # noqa: E402
+import hydra
+import lightning as L
+from omegaconf import DictConfig
 
-import hydra  # noqa: E402
-import lightning as L  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
-
-import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.evaluation import evaluate_split, table  # noqa: E402
-from rnnpose.hydra_utils import (  # noqa: E402
+import rnnpose.conf  # noqa: F401  (registers the config resolvers)
+from rnnpose.evaluation import evaluate_split, table
+from rnnpose.hydra_utils import (
     build_refiner,
     build_scorer,
     choice,
@@ -35,7 +33,7 @@ from rnnpose.hydra_utils import (  # noqa: E402
     select_device,
     trained_patch_settings,
 )
-from rnnpose.refiner import Refiner  # noqa: E402
+from rnnpose.refiner import Refiner
 
 log = logging.getLogger(__name__)
 

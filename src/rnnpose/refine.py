@@ -22,28 +22,26 @@ the output lists each row left out with its reason.
 
 from __future__ import annotations
 
-from rnnpose.runtime import choose_openmp_wait_policy
+import rnnpose.runtime  # noqa: F401  (before torch: chooses OpenMP's wait policy)
 
-choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
+import csv
+import json
+import logging
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
 
-import csv  # noqa: E402
-import json  # noqa: E402
-import logging  # noqa: E402
-import time  # noqa: E402
-from collections import defaultdict  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
+import hydra
+import numpy as np
+from omegaconf import DictConfig
+from PIL import Image
+from tqdm import tqdm
 
-import hydra  # noqa: E402
-import numpy as np  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
-from PIL import Image  # noqa: E402
-from tqdm import tqdm  # noqa: E402
-
-import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.geometry import checked_K  # noqa: E402
-from rnnpose.hydra_utils import build_refiner, overridden_keys, select_device  # noqa: E402
-from rnnpose.objects import (  # noqa: E402
+import rnnpose.conf  # noqa: F401  (registers the config resolvers)
+from rnnpose.geometry import checked_K
+from rnnpose.hydra_utils import build_refiner, overridden_keys, select_device
+from rnnpose.objects import (
     BopEstimate,
     BopFolder,
     best_estimates,
@@ -53,11 +51,11 @@ from rnnpose.objects import (  # noqa: E402
     pose_from_bop,
     read_bop_results,
 )
-from rnnpose.objects.bop import MM_TO_M  # noqa: E402
-from rnnpose.objects.files import read_json  # noqa: E402
-from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M  # noqa: E402
-from rnnpose.refiner import Refiner, RefineResult  # noqa: E402
-from rnnpose.scoring.hypotheses import best_scored, scored_rows  # noqa: E402
+from rnnpose.objects.bop import MM_TO_M
+from rnnpose.objects.files import read_json
+from rnnpose.objects.io import PLAUSIBLE_DISTANCE_M
+from rnnpose.refiner import Refiner, RefineResult
+from rnnpose.scoring.hypotheses import best_scored, scored_rows
 
 log = logging.getLogger(__name__)
 BOP_COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")

@@ -5,6 +5,8 @@ fastest on cores the process has to itself (measured, the quickstart on 2 cores:
 spinning, 1.80 s with `OMP_WAIT_POLICY=PASSIVE`) and can be many times slower on cores that other
 busy processes share (spinning threads wait on descheduled ones). So the entry points choose
 PASSIVE only where the machine is already busy when they start, unless `OMP_WAIT_POLICY` is set.
+
+Importing this module makes the choice: each entry point imports it before anything that loads torch.
 """
 
 from __future__ import annotations
@@ -24,3 +26,6 @@ def choose_openmp_wait_policy() -> str:
         busy = hasattr(os, "getloadavg") and os.getloadavg()[0] > BUSY_LOAD_PER_CORE * cores
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE" if busy else "ACTIVE"
     return os.environ["OMP_WAIT_POLICY"]
+
+
+choose_openmp_wait_policy()

@@ -13,25 +13,23 @@ comparison with the baselines is `rnnpose.evaluation.compare`).
 
 from __future__ import annotations
 
-from rnnpose.runtime import choose_openmp_wait_policy
+import rnnpose.runtime  # noqa: F401  (before torch: chooses OpenMP's wait policy)
 
-choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
+import logging
+import signal
+import warnings
+from pathlib import Path
 
-import logging  # noqa: E402
-import signal  # noqa: E402
-import warnings  # noqa: E402
-from pathlib import Path  # noqa: E402
+import hydra
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig
 
-import hydra  # noqa: E402
-import lightning as L  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
-
-import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.ablation import apply_ablations  # noqa: E402
-from rnnpose.checkpoint import check_resumable, init_weights_from, load_checkpoint, load_settings  # noqa: E402
-from rnnpose.evaluation import compare, split_loader  # noqa: E402
-from rnnpose.hydra_utils import (  # noqa: E402
+import rnnpose.conf  # noqa: F401  (registers the config resolvers)
+from rnnpose.ablation import apply_ablations
+from rnnpose.checkpoint import check_resumable, init_weights_from, load_checkpoint, load_settings
+from rnnpose.evaluation import compare, split_loader
+from rnnpose.hydra_utils import (
     check_training_length,
     choice,
     ddp_relaunch_under_multirun,
@@ -45,10 +43,10 @@ from rnnpose.hydra_utils import (  # noqa: E402
     resume_path,
     select_device,
 )
-from rnnpose.lightning_modules.checkpointing import TrainingInterrupted  # noqa: E402
-from rnnpose.refiner import Refiner  # noqa: E402
-from rnnpose.resume import check_resume  # noqa: E402
-from rnnpose.run_folder import hold  # noqa: E402
+from rnnpose.lightning_modules.checkpointing import TrainingInterrupted
+from rnnpose.refiner import Refiner
+from rnnpose.resume import check_resume
+from rnnpose.run_folder import hold
 
 log = logging.getLogger(__name__)
 register_slurm_launcher()  # before @hydra.main instantiates a launcher

@@ -13,9 +13,8 @@ import argparse
 import os
 import sys
 
-from rnnpose.runtime import choose_openmp_wait_policy
+import rnnpose.runtime  # noqa: F401  (before torch: chooses OpenMP's wait policy)
 
-choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
