@@ -10,7 +10,7 @@ each test set the jobs were evaluated on: metrics.json (the data's evaluation no
 metrics_<noise>.json (`test_noises`) and occluded/metrics.json (sweeps/occluded_test.py). Identity
 and classical are the jobs' `baselines` on the same samples (with `data.seed` fixed, one set for
 all jobs: their spread is 0). The paper's averages (`tab:ablation` (a) on LINEMOD, (b) on Occlusion-LINEMOD)
-stand beside. Then one row per job: steps, the weights evaluated, wall time (from the first line of
+stand beside, with its names and order of the rows: each ablation's `paper` node in conf/ablation/. Then one row per job: steps, the weights evaluated, wall time (from the first line of
 its train.log to its final metrics.json: a resumed job's includes the time it stood still).
 """
 
@@ -30,28 +30,25 @@ import yaml
 METRICS = ("add_s_0.02d", "add_s_0.05d", "add_s_0.1d", "auc_add_s")
 HEADERS = ("ADD(-S) 0.02d", "0.05d", "0.1d", "AUC of ADD(-S)")
 BASELINES = ("identity", "classical")
-# The paper's rows in its order, its names, and its averages (ADD(-S) at 0.02d / 0.05d / 0.1d).
-ABLATIONS = {
-    "no_corr_loss": "w/o correspondence loss",
-    "no_lma": "w/o L_ma",
-    "no_rect": "w/o C_t' rect.",
-    "no_3d_context": "w/o 3D context",
-    "2d_context": "w/ 2D context",
-    "no_sim_score": "w/o similarity score",
-    "full": "Full (ours)",
-}
-PAPER = {  # tab:ablation (a): LINEMOD
-    "no_corr_loss": (21.85, 60.83, 85.27),
-    "no_lma": (33.72, 73.35, 93.47),
-    "no_rect": (44.68, 82.25, 96.00),
-    "no_3d_context": (44.82, 82.93, 95.93),
-    "2d_context": (47.44, 83.91, 96.17),
-    "full": (50.39, 85.56, 97.37),
-}
-PAPER_OCCLUDED = {  # tab:ablation (b): Occlusion-LINEMOD
-    "no_sim_score": (4.13, 27.21, 58.05),
-    "full": (5.02, 31.15, 60.65),
-}
+ABLATION_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "ablation"  # one file per ablation
+
+
+def paper_rows(folder: Path = ABLATION_CONFIGS) -> dict[str, dict]:
+    """{ablation: its row of the paper's table (the `paper` node of conf/ablation/<name>.yaml: `row`,
+    `label`, `linemod` and `occlusion_linemod` figures)}, in the paper's order."""
+    rows = {name: node.get("paper", {}) for path in folder.glob("*.yaml")
+            for name, node in (yaml.safe_load(path.read_text()) or {}).items()}
+    return dict(sorted(rows.items(), key=lambda item: (item[1].get("row", math.inf), item[0])))
+
+
+def _paper_figures(rows: dict[str, dict], test_set: str) -> dict[str, tuple[float, ...]]:
+    return {name: tuple(row[test_set][m] for m in METRICS[:3]) for name, row in rows.items() if test_set in row}
+
+
+PAPER_ROWS = paper_rows()
+ABLATIONS = {name: row.get("label", name) for name, row in PAPER_ROWS.items()}  # the paper's names, in its order
+PAPER = _paper_figures(PAPER_ROWS, "linemod")  # tab:ablation (a), ADD(-S) at 0.02d / 0.05d / 0.1d
+PAPER_OCCLUDED = _paper_figures(PAPER_ROWS, "occlusion_linemod")  # tab:ablation (b)
 OCCLUDED = "occluded"  # the test set of sweeps/occluded_test.py: <job>/occluded/metrics.json
 TIMESTAMP = re.compile(r"^\[(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),(\d{3})\]")
 

@@ -32,6 +32,16 @@ def _hydra_config(overrides: list[str]):
         return compose("train", overrides=overrides, return_hydra_config=True)
 
 
+def _swept(override: str) -> list[str]:
+    """The values a sweep override takes (a `glob(*)` expanded over its config group)."""
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra._internal.utils import create_config_search_path
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    loader = ConfigLoaderImpl(config_search_path=create_config_search_path("pkg://rnnpose.conf"))
+    return sorted(OverridesParser.create(config_loader=loader).parse_overrides([override])[0].sweep_string_iterator())
+
+
 def test_study_config_is_budgeted_by_steps_over_every_ablation_and_two_seeds():
     cfg = _hydra_config(["+experiment=ablation_study"])
     assert cfg.trainer.max_steps == 400 and cfg.trainer.max_time is None and cfg.trainer.max_epochs == -1
@@ -40,7 +50,7 @@ def test_study_config_is_budgeted_by_steps_over_every_ablation_and_two_seeds():
     assert cfg.model.field.update_block.hidden_dim == 64  # the main job's small network
     assert cfg.hydra.mode == RunMode.MULTIRUN
     params = cfg.hydra.sweeper.params
-    assert sorted(params.ablation.split(",")) == group_options("ablation") and params.seed == "0,1"
+    assert _swept(f"ablation={params.ablation}") == group_options("ablation") and params.seed == "0,1"
     assert cfg.hydra.sweeper.max_batch_size == 1  # the basic launcher: one job after the other anyway
     job = _hydra_config(["+experiment=ablation_study", "ablation=no_rect", "seed=1"])
     assert OmegaConf.select(job, "hydra.sweep.subdir") == "no_rect_seed1"

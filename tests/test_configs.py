@@ -27,7 +27,7 @@ from rnnpose.losses import RNNPoseLoss
 from rnnpose.models import ContextMode, DISField, OracleField, RecurrentField, RefinementLoop
 from rnnpose.models.encoder import ContextEncoder2D
 
-ABLATIONS = ["full", "no_rect", "2d_context", "no_3d_context", "no_sim_score", "no_lma", "no_corr_loss"]
+ABLATIONS = group_options("ablation")
 QUICK = ["+experiment=quickstart", *TINY]
 
 
@@ -48,9 +48,8 @@ def mesh_dir(tmp_path_factory):
 
 
 def test_group_folders_hold_the_documented_options():
-    assert set(ABLATIONS) == set(group_options("ablation"))
     experiments = {"quickstart", "lmo_synthetic", "lmo_real", "ablation_study"}
-    experiments |= {f"ablation_{a}" for a in ABLATIONS if a != "full"}
+    experiments |= {f"ablation_{a}" for a in ABLATIONS if a != "full"}  # +experiment=ablation_<name> for each
     assert experiments == set(group_options("experiment"))
     assert {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"} <= set(group_options("data"))
     assert {"default", "cpu", "gpu", "ddp", "ddp_cpu"} <= set(group_options("trainer"))
@@ -347,6 +346,23 @@ def test_wandb_sweep_parameters_are_hydra_overrides(sweep, tmp_path):
         value = space["values"][-1] if "values" in space else space["min"]
         with composed("train", [*fixed, f"{name}={value}"], tmp_path) as cfg:
             assert OmegaConf.select(cfg, name) == value or name == "ablation"
+
+
+def test_wandb_ablation_grid_is_the_ablation_folder():
+    spec = yaml.safe_load((REPO / "sweeps" / "ablation.yaml").read_text())
+    assert sorted(spec["parameters"]["ablation"]["values"]) == ABLATIONS
+
+
+@pytest.mark.parametrize("ablation", ABLATIONS)
+def test_ablation_carries_its_row_of_the_paper_and_trains_without_it(ablation, tmp_path):
+    node = yaml.safe_load((REPO / "conf" / "ablation" / f"{ablation}.yaml").read_text())[ablation]
+    paper = node["paper"]
+    assert isinstance(paper["row"], int) and paper["label"] and {"linemod", "occlusion_linemod"} & set(paper)
+    for figures in (paper.get(test_set) for test_set in ("linemod", "occlusion_linemod")):
+        assert figures is None or list(figures) == ["add_s_0.02d", "add_s_0.05d", "add_s_0.1d"]
+    with composed("train", [f"ablation={ablation}"], tmp_path) as cfg:
+        apply_ablations(cfg)
+        assert "paper" not in str(OmegaConf.to_container(cfg.ablation)) and (ablation != "full" or not cfg.ablation)
 
 
 def test_hparams_search_composes(tmp_path):

@@ -9,13 +9,12 @@ import math
 import pytest
 import torch
 
-from hydra_helpers import TINY, composed, run_cli
+from hydra_helpers import TINY, composed, group_options, run_cli
 from rnnpose.checkpoint import CheckpointError, checkpoint_config, load_checkpoint
 from rnnpose.evaluation import METRIC_KEYS
 from rnnpose.train import train
 
-EXPERIMENTS = ["quickstart"] + [f"[quickstart,ablation_{a}]" for a in
-                                ("no_rect", "2d_context", "no_3d_context", "no_sim_score", "no_lma", "no_corr_loss")]
+EXPERIMENTS = ["quickstart"] + [f"[quickstart,ablation_{a}]" for a in group_options("ablation") if a != "full"]
 
 
 def _train(tmp_path, *overrides):

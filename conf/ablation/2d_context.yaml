@@ -10,3 +10,7 @@
       context_dim: ${model.field.update_block.context_dim}
       channels: ${model.field.image_encoder.channels}
       norm: batch                  # RAFT's context network uses batch norm
+  paper:                     # its row of tab:ablation, for sweeps/ablation_table.py (not applied)
+    row: 5                   # the table's order
+    label: 'w/ 2D context'
+    linemod: {add_s_0.02d: 47.44, add_s_0.05d: 83.91, add_s_0.1d: 96.17}            # (a) LINEMOD: ADD(-S), percent

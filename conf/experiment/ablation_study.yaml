@@ -35,7 +35,7 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      ablation: full,no_rect,2d_context,no_3d_context,no_sim_score,no_lma,no_corr_loss
+      ablation: glob(*)            # every conf/ablation/<name>.yaml
       seed: 0,1
     # Jobs launched together: submitit's local executor starts every job of a batch at once, so one
     # at a time where the launcher has no array parallelism (local, basic); SLURM: all of them as one

@@ -9,6 +9,9 @@ ablations into the composed config, before anything is instantiated (so the orde
 Hydra merged the model, the experiment and the ablation does not matter). A key that two
 ablations set to different values, or that the command line sets to another value (or below),
 is an error naming the key and both sides.
+
+Each ablation's file also holds its row of the paper's table (`paper`: label and figures, read by
+sweeps/ablation_table.py); `apply_ablations` takes it out of the config, so the training never sees it.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 ABLATION_KEY = "ablation"  # the config node of the chosen ablations, `ablation.<name>` each
+PAPER_KEY = "paper"  # `ablation.<name>.paper`: its row of the paper's table, not applied
 
 
 @dataclass(frozen=True)
@@ -37,14 +41,26 @@ class Ablation:
 
 
 def chosen_ablations(cfg: DictConfig) -> dict[str, Ablation]:
-    """The ablations chosen in `cfg` (`ablation.<name>` nodes), by name."""
+    """The ablations chosen in `cfg` (`ablation.<name>` nodes, their `paper` rows taken out), by name."""
+    _drop_paper_rows(cfg)
     node = cfg.get(ABLATION_KEY) or {}
     return {str(name): instantiate(spec, _recursive_=False) for name, spec in node.items()}
 
 
+def _drop_paper_rows(cfg: DictConfig) -> None:
+    """Take the `paper` rows out of the ablation nodes of `cfg` (in place), and the nodes that are nothing
+    else (`full`)."""
+    node = cfg.get(ABLATION_KEY) or {}
+    with open_dict(cfg):
+        for name in list(node):
+            node[name].pop(PAPER_KEY, None)
+            if not node[name]:
+                del node[name]
+
+
 def apply_ablations(cfg: DictConfig) -> dict[str, Ablation]:
-    """Set the keys of the chosen ablations in `cfg` (in place); ValueError on a contradiction.
-    Returns the ablations applied."""
+    """Set the keys of the chosen ablations in `cfg` (in place) and take their `paper` rows out of it;
+    ValueError on a contradiction. Returns the ablations applied."""
     ablations = chosen_ablations(cfg)
     settings: dict[str, tuple[str, Any]] = {}  # key -> (ablation, value)
     for name, ablation in ablations.items():
