@@ -22,7 +22,7 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import WandbLogger
 
 from rnnpose.evaluation import METRIC_KEYS, evaluate, metrics_record, split_loader, table, write_metrics
-from rnnpose.refiner import BASELINES, Refiner
+from rnnpose.refiner import Refiner, check_baselines
 from rnnpose.visualize import contact_sheet
 
 from .curves import plot_curves
@@ -58,14 +58,11 @@ class EvaluationCallback(Callback):
             raise ValueError(f"monitor must be one of {METRIC_KEYS}, got {monitor!r}")
         if mode not in ("max", "min"):
             raise ValueError(f"mode must be 'max' or 'min', got {mode!r}")
-        unknown = set(baselines) - set(BASELINES)
-        if unknown:
-            raise ValueError(f"unknown baselines {sorted(unknown)}; choose from {', '.join(BASELINES)}")
         self.split = split
         self.period = Period(every_n_train_steps, every_n_minutes)
         self.monitor, self.mode = monitor, mode
         self.dirpath, self.filename, self.max_samples = dirpath, filename, max_samples
-        self.baselines, self.num_figures = tuple(baselines), int(num_figures)
+        self.baselines, self.num_figures = check_baselines(baselines, "baselines"), int(num_figures)
         self.best_score: float | None = None
         self.best_path: str | None = None
         self.best_step: int | None = None

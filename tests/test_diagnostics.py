@@ -193,7 +193,7 @@ def test_figures_are_written(diagnosed):
 
 def test_unknown_settings_fail_naming_them(tmp_path):
     with composed("diagnose", ["refiner=oracle", "beside=[identity,mystery]", *SMALL], tmp_path) as cfg:
-        with pytest.raises(ValueError, match="beside: unknown refiner 'mystery'"):
+        with pytest.raises(ValueError, match="beside: unknown baseline 'mystery'; choose from identity, classical, oracle"):
             run(cfg)
     with composed("diagnose", ["results=init_poses/coarse_lmo-test.csv"], tmp_path) as cfg:
         with pytest.raises(ValueError, match="results= scores a results file"):

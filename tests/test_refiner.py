@@ -221,3 +221,14 @@ def test_single_mode_writes_the_pose_and_an_overlay(lmo_sample, tmp_path):
     assert np.asarray(record["T_m2c"]).shape == (4, 4) and record["refiner"] == "classical"
     assert np.allclose(np.asarray(record["t_mm"]) / 1000, np.asarray(record["T_m2c"])[:3, 3])
     assert (tmp_path / "refined_overlay.png").is_file()
+
+
+def test_unknown_baselines_are_named_wherever_they_are_given():
+    from rnnpose.lightning_modules.callbacks import EvaluationCallback
+    from rnnpose.refiner import check_baselines
+
+    assert check_baselines(["identity", "oracle"]) == ("identity", "oracle")
+    with pytest.raises(ValueError, match=r"^unknown baseline 'mystery'; choose from identity, classical, oracle$"):
+        rnnpose.Refiner.baseline("mystery", like=None)
+    with pytest.raises(ValueError, match=r"^baselines: unknown baselines 'a', 'b'; choose from identity, classical"):
+        EvaluationCallback(baselines=("identity", "a", "b"))

@@ -46,7 +46,7 @@ from rnnpose.hydra_utils import (
     trained_patch_settings,
 )
 from rnnpose.models.loop import RefinementLoop
-from rnnpose.refiner import BASELINES, Refiner
+from rnnpose.refiner import Refiner, check_baselines
 
 log = logging.getLogger(__name__)
 
@@ -54,10 +54,7 @@ log = logging.getLogger(__name__)
 def beside_refiners(cfg: DictConfig, refiner: Refiner) -> list[Refiner]:
     """The `cfg.beside` baselines (`BASELINES`) other than `refiner`, each with `refiner`'s loop
     (the checkpoint's for a trained network; `cfg.model`'s for the identity) around its own field."""
-    names = [name for name in dict.fromkeys(cfg.beside) if name != refiner.name]
-    for name in names:
-        if name not in BASELINES:
-            raise ValueError(f"beside: unknown refiner {name!r}; choose among {', '.join(BASELINES)}")
+    names = [name for name in dict.fromkeys(check_baselines(cfg.beside, "beside")) if name != refiner.name]
     like = refiner.loop if refiner.loop is not None else _loop_of(cfg.model)
     return [Refiner.baseline(name, like, renderer=refiner.renderer, device=refiner.device) for name in names]
 

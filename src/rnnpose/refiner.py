@@ -45,6 +45,19 @@ log = logging.getLogger(__name__)
 
 # The baselines, by name: the field estimator each puts in a loop (None: the identity refiner, no loop).
 BASELINES: dict[str, type | None] = {"identity": None, "classical": DISField, "oracle": OracleField}
+
+
+def check_baselines(names: Sequence[str], setting: str | None = None) -> tuple[str, ...]:
+    """`names` as a tuple, where each is one of `BASELINES`; else ValueError naming the unknown ones
+    (and `setting`, the argument or config key they came from)."""
+    unknown = [name for name in dict.fromkeys(names) if name not in BASELINES]
+    if unknown:
+        where = f"{setting}: " if setting else ""
+        raise ValueError(f"{where}unknown baseline{'s' * (len(unknown) > 1)} {', '.join(map(repr, unknown))}; "
+                         f"choose from {', '.join(BASELINES)}")
+    return tuple(names)
+
+
 REFINER_SETTINGS = ("patch_size", "patch_padding", "renderer", "name", "scorer")  # a Refiner's, not its loop's
 
 
@@ -200,8 +213,7 @@ class Refiner:
     def baseline(cls, name: str, like: RefinementLoop, **settings) -> "Refiner":
         """The baseline `name` (one of `BASELINES`) with the crops, cycles and solver of `like`
         (`like.with_field`): what a trained network is compared with. `settings`: `Refiner`'s."""
-        if name not in BASELINES:
-            raise ValueError(f"unknown baseline {name!r}; choose from {', '.join(BASELINES)}")
+        check_baselines([name])
         field_estimator = BASELINES[name]
         return cls(None if field_estimator is None else like.with_field(field_estimator()), **settings)
 
