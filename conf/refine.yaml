@@ -11,8 +11,6 @@ defaults:
   - scorer: none          # scorer=edges: a refined pose is returned only if it explains the image better
   - paths: default
   - hydra: default
-  - perturb@data.train_noise: deepim_train
-  - perturb@data.eval_noise: paper_robust
   - _self_
 
 renderer:

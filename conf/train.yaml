@@ -15,8 +15,6 @@ defaults:
   - hydra: default
   - schedule: cosine               # the LR schedule (module.scheduler): cosine, budget
   - optimizer: adam                # module.optimizer: adam (the paper's), rnnpose_code (its public code's, with schedule=budget)
-  - perturb@data.train_noise: deepim_train
-  - perturb@data.eval_noise: paper_robust
   - _self_
 
 # The LightningModule: the network, the loss and the renderer are passed in by rnnpose.train.

@@ -180,15 +180,13 @@ class BopDataModule(L.LightningDataModule):
         init_poses: a BOP results CSV (absolute, or relative to `root`); without one the
             ground truth is disturbed with `eval_noise`.
         eval_noise: the noise of the robustness protocol (used without `init_poses`).
-        train_noise: not used (these real images serve evaluation; training renders synthetic
-            ones); accepted so that every data config takes the same noise settings.
         num_points: surface points per object model.
         batch_size, num_workers, patch_size, patch_padding, scene_ids, seed: as the dataset.
     """
 
     def __init__(self, root: str, split: str = "test", models_dir: str = "models",
                  eval_models_dir: str | None = "models_eval", init_poses: str | None = None,
-                 eval_noise: PoseNoise | None = None, train_noise: PoseNoise | None = None,
+                 eval_noise: PoseNoise | None = None,
                  num_points: int = DEFAULT_NUM_POINTS, batch_size: int = 8, num_workers: int = 0,
                  patch_size: int = PATCH_SIZE, patch_padding: float = PATCH_PADDING, scene_ids=None,
                  seed: int = 0) -> None:

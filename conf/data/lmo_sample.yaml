@@ -2,7 +2,11 @@
 # ../shared/data beside the repository; $RNNPOSE_LMO_SAMPLE names the folder itself), or any BOP
 # dataset folder with data.root=...
 # Initial poses from a BOP results CSV (data.init_poses=...), or, with data.init_poses=null,
-# the ground truth disturbed with the eval noise (perturb@data.eval_noise, default paper_robust).
+# the ground truth disturbed with the eval noise (perturb@data.eval_noise=...).
+defaults:
+  - /perturb@eval_noise: paper_robust
+  - _self_
+
 _target_: rnnpose.data_modules.bop.BopDataModule
 root: ${oc.env:RNNPOSE_LMO_SAMPLE,${paths.data_dir}/lmo_sample}
 split: test

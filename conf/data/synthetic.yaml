@@ -1,6 +1,11 @@
 # On-the-fly synthetic samples of the built-in objects (the sample keys of docs/architecture.md).
-# Initial-pose noise comes from the perturb group: perturb@data.train_noise (default
-# deepim_train) and perturb@data.eval_noise (default paper_robust).
+# Initial-pose noise comes from the perturb group: perturb@data.train_noise=... and
+# perturb@data.eval_noise=... on the command line.
+defaults:
+  - /perturb@train_noise: deepim_train
+  - /perturb@eval_noise: paper_robust
+  - _self_
+
 _target_: rnnpose.data_modules.synthetic_datamodule.SyntheticDataModule
 objects:
   _target_: rnnpose.objects.builtin_objects
