@@ -33,10 +33,10 @@ init_from: null                    # a checkpoint or weights file whose network 
 auto_resume: true                  # a run directory with a checkpoint resumes from its newest (restart, SLURM requeue)
 evaluate: true                     # evaluate on the test split at the end: table + metrics.json
 eval_split: test
-optimized_metric: add_s_0.1d       # mean metric returned to Hydra sweepers (e.g. hydra/sweeper=optuna)
+optimized_metric: add_s_0.1d       # mean metric returned to Hydra sweepers (e.g. hydra/sweeper=optuna), and the held-out one best.ckpt maximises
 device: auto                       # device of the final evaluation
 num_figures: 8                     # overlays/<object>.png of the final evaluation
-final_baselines: [identity, classical]   # evaluated on the same test set, beside the trained network
+final_baselines: [identity, classical]   # evaluated on the same test set, beside the trained network (and on the held-out set)
 test_noises: {}                    # the test set again under these initial-pose noises (metrics_<name>.json)
 
 # One training per run folder, checked before anything is written there (rnnpose.run_folder): the

@@ -398,3 +398,11 @@ def test_entry_points_choose_the_wait_policy_before_torch(entry):
     first = [node for node in imports if getattr(node, "module", None) != "__future__"
              and not (isinstance(node, ast.Import) and node.names[0].name in ("argparse", "os", "sys"))][0]
     assert isinstance(first, ast.Import) and first.names[0].name == "rnnpose.runtime"
+
+
+def test_held_out_evaluation_follows_the_final_comparison_unless_told_otherwise(tmp_path):
+    with composed("train", ["final_baselines=[oracle]", "optimized_metric=auc_add_s"], tmp_path) as cfg:
+        assert list(cfg.callbacks.evaluation.baselines) == ["oracle"] and cfg.callbacks.evaluation.monitor == "auc_add_s"
+    with composed("train", ["callbacks.evaluation.baselines=[identity]"], tmp_path) as cfg:
+        assert list(cfg.callbacks.evaluation.baselines) == ["identity"]
+        assert list(cfg.final_baselines) == ["identity", "classical"]

@@ -10,11 +10,11 @@ evaluation:
   _target_: rnnpose.lightning_modules.callbacks.EvaluationCallback
   split: val                       # a fixed held-out set of the DataModule
   every_n_train_steps: 1000        # and when training ends
-  monitor: add_s_0.1d              # best.ckpt: the highest; a tie goes to the later checkpoint
+  monitor: ${optimized_metric}     # best.ckpt: the highest; a tie goes to the later checkpoint
   mode: max
   dirpath: ${paths.output_dir}/checkpoints
   max_samples: null
-  baselines: [identity, classical] # evaluated once on the same set: the lines of curves.png
+  baselines: ${final_baselines}    # evaluated once on the same set: the lines of curves.png
   num_figures: 4
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor

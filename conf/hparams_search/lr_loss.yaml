@@ -5,8 +5,6 @@
 defaults:
   - override /hydra/sweeper: optuna
 
-optimized_metric: add_s_0.1d
-
 hydra:
   mode: MULTIRUN
   sweeper:
