@@ -22,14 +22,12 @@ data:
   seed: 0                          # the same held-out and test sets in every job
 
 trainer:
-  max_steps: 400                   # the study's budget: steps, not minutes
-  max_time: null
+  max_steps: 400                   # the study's budget: steps, not minutes (as quickstart's)
   max_epochs: -1                   # steps alone end the training
 
 callbacks:
   evaluation:
     every_n_train_steps: 100       # and when training ends
-    every_n_minutes: null
 
 hydra:
   mode: MULTIRUN
