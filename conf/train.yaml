@@ -2,7 +2,7 @@
 # built-in objects. Experiments compose on top (`experiment` is not in this list):
 #   python -m rnnpose.train +experiment=quickstart
 #   python -m rnnpose.train +experiment=[quickstart,ablation_no_rect]
-#   python -m rnnpose.train -m ablation=full,no_rect,2d_context,no_sim_score,no_lma
+#   python -m rnnpose.train -m 'ablation=glob(*)'        (every conf/ablation/<name>.yaml)
 defaults:
   - data: synthetic
   - model: rnnpose

@@ -2,7 +2,7 @@
 
     python -m rnnpose.train                                   the paper's settings (conf/train.yaml)
     python -m rnnpose.train +experiment=quickstart            a small model on 2 CPU cores, ~13 minutes
-    python -m rnnpose.train -m ablation=full,no_rect,...      the ablation table as a multirun
+    python -m rnnpose.train -m 'ablation=glob(*)'             the ablation table as a multirun
     python -m rnnpose.train ckpt_path=PATH                    resume a run
     python -m rnnpose.train init_from=PATH                    start from a network's weights (fine-tuning)
     python -m rnnpose.train ... hydra.run.dir=DIR             the same command again resumes DIR's run
