@@ -22,20 +22,18 @@ data:
   seed: 0                          # the same held-out and test sets in every job
 
 trainer:
-  max_steps: 400                   # the study's budget: steps, not minutes
-  max_time: null
+  max_steps: 400                   # the study's budget: steps, not minutes (as quickstart's)
   max_epochs: -1                   # steps alone end the training
 
 callbacks:
   evaluation:
     every_n_train_steps: 100       # and when training ends
-    every_n_minutes: null
 
 hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      ablation: full,no_rect,2d_context,no_3d_context,no_sim_score,no_lma,no_corr_loss
+      ablation: glob(*)            # every conf/ablation/<name>.yaml
       seed: 0,1
     # Jobs launched together: submitit's local executor starts every job of a batch at once, so one
     # at a time where the launcher has no array parallelism (local, basic); SLURM: all of them as one

@@ -16,21 +16,19 @@ iteration). `beside=[...]` names the refiners run beside it (identity, oracle, c
 
 from __future__ import annotations
 
-from rnnpose.runtime import choose_openmp_wait_policy
+import rnnpose.runtime  # noqa: F401  (before torch: chooses OpenMP's wait policy)
 
-choose_openmp_wait_policy()  # before torch: spin on idle cores, sleep on busy ones
+import json
+import logging
+from pathlib import Path
 
-import json  # noqa: E402
-import logging  # noqa: E402
-from pathlib import Path  # noqa: E402
+import hydra
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
 
-import hydra  # noqa: E402
-import lightning as L  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
-
-import rnnpose.conf  # noqa: E402,F401  (registers the config resolvers)
-from rnnpose.diagnostics import (  # noqa: E402
+import rnnpose.conf  # noqa: F401  (registers the config resolvers)
+from rnnpose.diagnostics import (
     Trajectories,
     collect,
     first_iteration,
@@ -38,17 +36,17 @@ from rnnpose.diagnostics import (  # noqa: E402
     report,
     write_instances,
 )
-from rnnpose.evaluate import check_scorer  # noqa: E402
-from rnnpose.evaluation import split_loader  # noqa: E402
-from rnnpose.hydra_utils import (  # noqa: E402
+from rnnpose.evaluate import check_scorer
+from rnnpose.evaluation import split_loader
+from rnnpose.hydra_utils import (
     build_refiner,
     choice,
     instantiate_datamodule,
     select_device,
     trained_patch_settings,
 )
-from rnnpose.models.loop import RefinementLoop  # noqa: E402
-from rnnpose.refiner import BASELINES, Refiner  # noqa: E402
+from rnnpose.models.loop import RefinementLoop
+from rnnpose.refiner import Refiner, check_baselines
 
 log = logging.getLogger(__name__)
 
@@ -56,10 +54,7 @@ log = logging.getLogger(__name__)
 def beside_refiners(cfg: DictConfig, refiner: Refiner) -> list[Refiner]:
     """The `cfg.beside` baselines (`BASELINES`) other than `refiner`, each with `refiner`'s loop
     (the checkpoint's for a trained network; `cfg.model`'s for the identity) around its own field."""
-    names = [name for name in dict.fromkeys(cfg.beside) if name != refiner.name]
-    for name in names:
-        if name not in BASELINES:
-            raise ValueError(f"beside: unknown refiner {name!r}; choose among {', '.join(BASELINES)}")
+    names = [name for name in dict.fromkeys(check_baselines(cfg.beside, "beside")) if name != refiner.name]
     like = refiner.loop if refiner.loop is not None else _loop_of(cfg.model)
     return [Refiner.baseline(name, like, renderer=refiner.renderer, device=refiner.device) for name in names]
 
