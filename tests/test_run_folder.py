@@ -29,7 +29,7 @@ from hydra_helpers import TINY, composed
 from rnnpose.checkpoint import checkpoint_config, load_checkpoint
 from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO, CheckpointWriteError, TrainingInterrupted
 from rnnpose.lightning_modules.schedules import BudgetSchedule, StretchableSchedule
-from rnnpose.resume import ResumeError, check_resume
+from rnnpose.resume import COSINE, ResumeError, check_resume
 from rnnpose.run_folder import LOCK_NAME, RunFolderError, RunLock, hold
 from rnnpose.train import main, train
 
@@ -154,6 +154,25 @@ def test_allowed_and_refused_differences(finished):
         check_resume(checkpoint, path, changed(trainer__accumulate_grad_batches=2), finished)
     with pytest.raises(ResumeError, match=rf"cannot resume the run of {path} \(step 1\) in /elsewhere with"):
         check_resume(checkpoint, path, changed(seed=1), "/elsewhere")  # ckpt_path=<another run's checkpoint>
+
+
+def test_settings_written_by_earlier_code_resume(finished):
+    """A run of data=synthetic_bop with the cosine schedule, its settings spelled as before the
+    objects node held its own keys and before CosineSchedule: the same training, so it resumes."""
+    saved = checkpoint_config(load_checkpoint(finished / "checkpoints" / "last.ckpt"))
+    current = json.loads(json.dumps(saved))
+    current["data"]["objects"] = {"_target_": "rnnpose.objects.load_bop_models", "models_dir": "/lmo/models",
+                                  "eval_models_dir": None, "obj_ids": [1, 5]}
+    current["module"]["scheduler"] = {"_target_": COSINE, "_partial_": True, "eta_min": 0.0}
+    old = json.loads(json.dumps(current))
+    old["data"].update(_inputs_=["models_dir", "eval_models_dir", "obj_ids"], models_dir="/lmo/models",
+                       eval_models_dir=None, obj_ids=[1, 5])
+    old["module"]["scheduler"]["_target_"] = "torch.optim.lr_scheduler.CosineAnnealingLR"
+    path = finished / "checkpoints" / "last.ckpt"
+    assert check_resume({"hyper_parameters": {"config": old}, "global_step": 1}, path, current, finished) == []
+    old["data"]["objects"]["obj_ids"] = [1]  # another training still is one
+    with pytest.raises(ResumeError, match=r"data\.objects\.obj_ids"):
+        check_resume({"hyper_parameters": {"config": old}, "global_step": 1}, path, current, finished)
 
 
 def _cosine_lrs(steps: int, end: int, resumed_at: int | None = None, new_end: int | None = None) -> list[float]:

@@ -296,11 +296,12 @@ def test_two_node_ddp_by_sbatch_past_its_time_limit_resumes_where_it_was(tmp_pat
     60-90 s after each start): every rank saves last.ckpt at the end of the step it is in, Lightning
     saves its hpc_ckpt and requeues the job (its own mechanism: no submitit here), and the job resumes
     in the same run directory, until trainer.max_steps, each step logged once."""
-    steps = 150
+    steps = 100  # of the quickstart's patch and crop sizes, 1-3 s each: the first attempt trains past the signal
     job = _submit(tmp_path, ["--cpus-per-task=1", "--time=2", "--signal=SIGUSR1@60"],
-                  [*DDP, f"data.train_size={4 * steps}", f"trainer.max_steps={steps}"])
+                  [*DDP, "data.patch_size=128", "model.crop_size=96", f"data.train_size={4 * steps}",
+                   f"trainer.max_steps={steps}"])
     run_dir = tmp_path / "logs" / "train" / "slurm" / job
-    assert _wait_for(lambda: _job_ended(job), "the job's end", 900) == "COMPLETED"
+    assert _wait_for(lambda: _job_ended(job), "the job's end", 1200) == "COMPLETED"
     out = (tmp_path / "logs" / "slurm" / f"rnnpose-{job}.out").read_text()
     rank0 = "\n".join(line for line in out.splitlines() if line.startswith("0: "))
     signalled = [int(s) for s in re.findall(r"SIGUSR1 during training: saved \S+last\.ckpt at step (\d+)", rank0)]

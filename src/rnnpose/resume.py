@@ -16,7 +16,8 @@ trainer's numerics. What may differ (`MAY_CHANGE`, a key or everything below it)
 
 `trainer.max_steps` and `trainer.max_epochs` may be raised (`MAY_GROW`): the schedule's remaining
 part is stretched to the new end (`rnnpose.lightning_modules.schedules.StretchableSchedule`). Any
-other difference is a `ResumeError` naming each key with both values.
+other difference is a `ResumeError` naming each key with both values. A run's settings written by
+earlier code are read in today's spelling first (`upgraded`), so that the same training resumes.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ MUST_MATCH = ("callbacks.evaluation.monitor", "callbacks.evaluation.mode", "call
 SAME_KIND = ("device", "trainer.accelerator")
 MAY_GROW = ("trainer.max_steps", "trainer.max_epochs")
 ABSENT = "(not set)"
+# The cosine schedule of runs written before CosineSchedule: torch's, its length filled in from the trainer.
+OLD_COSINE, COSINE = "torch.optim.lr_scheduler.CosineAnnealingLR", "rnnpose.lightning_modules.schedules.CosineSchedule"
 
 
 class ResumeError(CheckpointError):
@@ -56,6 +59,20 @@ def differences(saved: Any, current: Any, key: str = "") -> list[tuple[str, Any,
             found += differences(saved.get(name, ABSENT), current.get(name, ABSENT), f"{key}.{name}" if key else name)
         return found
     return [] if saved == current else [(key, saved, current)]
+
+
+def upgraded(saved: dict[str, Any]) -> dict[str, Any]:
+    """A run's settings as this code spells the same training: `data._inputs_` (the wiring-only keys
+    of synthetic_bop / synthetic_meshes, whose values the `data.objects` node holds too) dropped with
+    the keys it names, and torch's cosine schedule sized by the trainer as `CosineSchedule`."""
+    saved = dict(saved)
+    data = saved.get("data")
+    if isinstance(data, dict) and "_inputs_" in data:
+        saved["data"] = {k: v for k, v in data.items() if k != "_inputs_" and k not in data["_inputs_"]}
+    scheduler = saved.get("module", {}).get("scheduler") if isinstance(saved.get("module"), dict) else None
+    if isinstance(scheduler, dict) and scheduler.get("_target_") == OLD_COSINE and "T_max" not in scheduler:
+        saved["module"] = {**saved["module"], "scheduler": {**scheduler, "_target_": COSINE}}
+    return saved
 
 
 def _matches(key: str, patterns: tuple[str, ...]) -> bool:
@@ -119,6 +136,7 @@ def check_resume(checkpoint: dict[str, Any], path: str | Path, config: dict[str,
     saved = checkpoint_config(checkpoint)
     if saved is None:
         return []
+    saved = upgraded(saved)
     step = int(checkpoint.get("global_step", 0))
     found = differences(saved, config)
     refused = [d for d in found if not _allowed(d[0], d[1], d[2], saved, config)]
