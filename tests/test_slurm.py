@@ -105,6 +105,14 @@ def _logged_steps(run_dir: Path) -> list[int]:
     return sorted(steps)
 
 
+def _saved_on(log: str, signal_name: str) -> list[int]:
+    """The steps at which `log` says a checkpoint was saved on `signal_name`: the save logged after
+    each "<signal>: the checkpoint is saved" (the later "during training" line may be cut short by
+    the requeue that ends the job)."""
+    return [int(s) for s in re.findall(signal_name + r": the checkpoint is saved.*\n(?:.*\n)*?.*saved \S+last\.ckpt "
+                                       r"at step (\d+)", log)]
+
+
 def _weights(path: Path) -> dict[str, torch.Tensor]:
     return torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
 
@@ -208,8 +216,7 @@ def test_time_limit_saves_requeues_and_resumes_under_the_launcher(tmp_path):
     output = result.stdout + result.stderr
     assert result.returncode == 0, output[-3000:]
     log = (sweep / "0" / "train.log").read_text()
-    saved = [int(s) for s in re.findall(r"SIGUSR2: the checkpoint is saved.*\n(?:.*\n)*?.*saved \S+ at step (\d+)",
-                                        log)]
+    saved = _saved_on(log, "SIGUSR2")
     resumed = [int(s) for s in re.findall(r"resuming from \S+last\.ckpt at step (\d+)", log)]
     print(f"time limit (launcher): saved at steps {saved} on the signal, resumed at steps {resumed}")
     assert saved and 0 < saved[0] < steps and set(saved) <= set(resumed) and resumed == sorted(resumed)
@@ -281,7 +288,7 @@ def test_two_node_ddp_by_sbatch_requeued_from_outside_resumes_where_it_was(tmp_p
     assert "0: " in out and "1: " in out  # every rank's lines, labelled
     assert "Starting with 2 processes" in out
     rank0 = "\n".join(line for line in out.splitlines() if line.startswith("0: "))
-    signalled = [int(s) for s in re.findall(r"SIGTERM during training: saved \S+last\.ckpt at step (\d+)", rank0)]
+    signalled = _saved_on(rank0, "SIGTERM")
     resumed = [int(s) for s in re.findall(r"resuming from \S+last\.ckpt at step (\d+)", rank0)]
     print(f"requeue (sbatch): saves at steps {signalled}, resumed at {resumed}")
     assert "SIGTERM: the checkpoint is saved at the end of this step" in out
@@ -304,7 +311,7 @@ def test_two_node_ddp_by_sbatch_past_its_time_limit_resumes_where_it_was(tmp_pat
     assert _wait_for(lambda: _job_ended(job), "the job's end", 1200) == "COMPLETED"
     out = (tmp_path / "logs" / "slurm" / f"rnnpose-{job}.out").read_text()
     rank0 = "\n".join(line for line in out.splitlines() if line.startswith("0: "))
-    signalled = [int(s) for s in re.findall(r"SIGUSR1 during training: saved \S+last\.ckpt at step (\d+)", rank0)]
+    signalled = _saved_on(rank0, "SIGUSR1")
     resumed = [int(s) for s in re.findall(r"resuming from \S+\.ckpt at step (\d+)", rank0)]
     print(f"time limit (sbatch): saves at steps {signalled}, resumed at {resumed}")
     assert "submitit" not in out and "SIGUSR1: the checkpoint is saved at the end of this step" in out
