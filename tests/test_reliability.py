@@ -11,7 +11,6 @@ import logging
 import os
 import re
 import signal
-import time
 
 import lightning as L
 import pytest
@@ -216,15 +215,19 @@ def test_stream_sampler_follows_the_step():
         StreamSampler(list(range(3)), 4)
 
 
-def test_newest_checkpoint_of_the_run_directory_resumes(tmp_path):
+def test_furthest_checkpoint_of_the_run_directory_resumes(tmp_path):
+    """last.ckpt or an hpc_ckpt of Lightning's SLURM requeue, whichever holds the later step; at the
+    same step last.ckpt (saved at the step's end; the hpc_ckpt, saved at the next step's start, would
+    resume logging one step further)."""
     last, hpc = tmp_path / "checkpoints" / "last.ckpt", tmp_path / "hpc_ckpt_1.ckpt"
     last.parent.mkdir()
-    last.write_bytes(b"last")
-    hpc.write_bytes(b"hpc")
-    os.utime(hpc, (time.time() - 60, time.time() - 60))  # left over from an earlier SLURM job
+    torch.save({"global_step": 18}, last)
+    torch.save({"global_step": 18}, hpc)  # written after last.ckpt, at the same step
     assert resume_path(None, tmp_path, auto_resume=True) == str(last)
-    os.utime(hpc, (time.time() + 60, time.time() + 60))  # Lightning's requeue saved it after last.ckpt
+    torch.save({"global_step": 30}, hpc)  # a requeue without LastCheckpoint's save on signals
     assert resume_path(None, tmp_path, auto_resume=True) == str(hpc)
+    hpc.write_bytes(b"not a checkpoint")
+    assert resume_path(None, tmp_path, auto_resume=True) == str(last)
     assert resume_path(None, tmp_path, auto_resume=False) is None
 
 

@@ -206,8 +206,8 @@ def test_time_limit_saves_requeues_and_resumes_under_the_launcher(tmp_path):
     which kills the job): each time it comes during training, last.ckpt is saved at that step,
     submitit requeues the job, and the job resumes there, until it reaches trainer.max_steps (a signal
     after the last step also stops before the final evaluation). The quickstart's patch and crop
-    sizes: steps of 1-3 s, 120 of them so that the first attempt is training when the signal comes."""
-    sweep, steps = tmp_path / "sweep", 120
+    sizes: steps of 1-3 s, 80 of them so that the first attempt is training when the signal comes."""
+    sweep, steps = tmp_path / "sweep", 80
     result = run_cli("rnnpose.train", ["-m", *QUICK, "data.patch_size=128", "model.crop_size=96",
                                        "callbacks.evaluation.baselines=[]", f"trainer.max_steps={steps}",
                                        "trainer.max_epochs=-1", "hydra/launcher=slurm", "hydra.launcher.timeout_min=2",
@@ -299,11 +299,11 @@ def test_two_node_ddp_by_sbatch_requeued_from_outside_resumes_where_it_was(tmp_p
 
 
 def test_two_node_ddp_by_sbatch_past_its_time_limit_resumes_where_it_was(tmp_path):
-    """The sbatch script on both nodes with --time=2 and Lightning's SIGUSR1 60 s before it (it comes
-    60-90 s after each start): every rank saves last.ckpt at the end of the step it is in, Lightning
+    """The sbatch script on both nodes with --time=2 and Lightning's SIGUSR1 60 s before it (it came
+    20-60 s after each start, SLURM sending it up to a minute early): every rank saves last.ckpt at the end of the step it is in, Lightning
     saves its hpc_ckpt and requeues the job (its own mechanism: no submitit here), and the job resumes
     in the same run directory, until trainer.max_steps, each step logged once."""
-    steps = 100  # of the quickstart's patch and crop sizes, 1-3 s each: the first attempt trains past the signal
+    steps = 60  # of the quickstart's patch and crop sizes, 1-3 s each: the first attempt trains past the signal
     job = _submit(tmp_path, ["--cpus-per-task=1", "--time=2", "--signal=SIGUSR1@60"],
                   [*DDP, "data.patch_size=128", "model.crop_size=96", f"data.train_size={4 * steps}",
                    f"trainer.max_steps={steps}"])

@@ -132,9 +132,11 @@ def trained_patch_settings(refiner, data: DictConfig, prefix: str = "data.") -> 
 
 def resume_path(ckpt_path: str | None, output_dir: str | Path, auto_resume: bool) -> str | None:
     """The checkpoint to resume from: `ckpt_path` ("last": this run's last.ckpt), else with
-    `auto_resume` the newest checkpoint this run directory holds to resume from (a requeued or
-    restarted job): `checkpoints/last.ckpt`, or an `hpc_ckpt_*.ckpt` of Lightning's SLURM requeue
-    where that is newer. The path is always given to Lightning, which otherwise takes an
+    `auto_resume` the furthest checkpoint this run directory holds (a requeued or restarted job):
+    `checkpoints/last.ckpt`, or an `hpc_ckpt_*.ckpt` of Lightning's SLURM requeue where that holds a
+    later step. At the same step last.ckpt wins: on the time-limit signal it is saved at the end of
+    the step, and Lightning's hpc_ckpt only at the start of the next one, from which a resumed run
+    logs its steps one further. The path is always given to Lightning, which otherwise takes an
     hpc_ckpt file only under SLURM.
     """
     output_dir = Path(output_dir)
@@ -148,7 +150,16 @@ def resume_path(ckpt_path: str | None, output_dir: str | Path, auto_resume: bool
     if not auto_resume:
         return None
     candidates = [p for p in (last, *output_dir.glob("hpc_ckpt_*.ckpt")) if p.is_file()]
-    return str(max(candidates, key=lambda p: p.stat().st_mtime)) if candidates else None
+    return str(max(candidates, key=lambda p: (_saved_step(p), p == last))) if candidates else None
+
+
+def _saved_step(path: Path) -> int:
+    """The global step a checkpoint file holds; -1 for one that cannot be read (it is then chosen
+    only where nothing else is, and loading it names what is wrong)."""
+    try:
+        return int(torch.load(path, map_location="cpu", mmap=True, weights_only=False)["global_step"])
+    except Exception:  # noqa: BLE001  (any unreadable file ranks last)
+        return -1
 
 
 def finished_record(cfg: DictConfig, output_dir: str | Path) -> dict | None:
