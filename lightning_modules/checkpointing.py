@@ -22,6 +22,8 @@ import errno
 import logging
 import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
@@ -264,3 +266,29 @@ class LastCheckpoint(Checkpoint):
         self._signal = signum
         log.warning("%s: the checkpoint is saved at the end of this step, then training stops%s",
                     signal.Signals(signum).name, " (Ctrl-C again: stop at once)" if signum == signal.SIGINT else "")
+
+
+def requeue_on_time_limit_after_training(is_global_zero: bool, requeue_signal: int = signal.SIGUSR1) -> bool:
+    """Under SLURM (Lightning's `SLURMEnvironment`), keep the time-limit signal a requeue after the
+    training: Lightning's auto-requeue handles `requeue_signal` only while `fit` runs, and one that
+    comes later (in the final evaluation, or while the process ends) would kill the job by its
+    default action, the job FAILED and its final evaluation lost. From the call on, the signal
+    requeues the job (`scontrol requeue`, rank 0) and ends the process; the requeued job resumes at
+    the last step, trains nothing and evaluates. Where a requeue mechanism other than Lightning's
+    handles the signal (submitit: SIGUSR2), its handler stays. Returns whether the handler was set."""
+    from lightning.fabric.plugins.environments import SLURMEnvironment
+
+    if not SLURMEnvironment.detect() or callable(signal.getsignal(requeue_signal)):
+        return False
+    array, task = os.environ.get("SLURM_ARRAY_JOB_ID"), os.environ.get("SLURM_ARRAY_TASK_ID")
+    job = f"{array}_{task}" if array and task else os.environ["SLURM_JOB_ID"]
+
+    def requeue(signum: int, frame) -> None:
+        log.warning("%s after the training: requeueing SLURM job %s; it resumes at the last step and evaluates",
+                    signal.Signals(signum).name, job)
+        if is_global_zero:
+            subprocess.run(["scontrol", "requeue", job], check=False)
+        sys.exit(0)
+
+    signal.signal(requeue_signal, requeue)
+    return True

@@ -11,6 +11,7 @@ import logging
 import os
 import re
 import signal
+import time
 
 import lightning as L
 import pytest
@@ -22,7 +23,8 @@ from rnnpose.data_modules.synthetic_datamodule import StreamSampler
 from rnnpose.hydra_utils import instantiate_loggers, resume_path
 from rnnpose.lightning_modules import period
 from rnnpose.lightning_modules.callbacks import EvaluationCallback
-from rnnpose.lightning_modules.checkpointing import AtomicCheckpointIO, TrainingInterrupted
+from rnnpose.lightning_modules.checkpointing import (AtomicCheckpointIO, TrainingInterrupted,
+                                                      requeue_on_time_limit_after_training)
 from rnnpose.lightning_modules.loggers import WANDB_RUN_ID
 from rnnpose.train import train
 
@@ -170,6 +172,35 @@ def test_signal_in_the_last_step_stops_before_the_final_evaluation_and_resume_ev
     assert not (tmp_path / "metrics.json").exists()
     record = _train(tmp_path, "trainer.max_steps=3", "auto_resume=true")
     assert record["weights"]["step"] == 3 and (tmp_path / "metrics.json").is_file()
+
+
+def test_time_limit_signal_after_the_training_requeues_the_job(tmp_path, monkeypatch):
+    """Under SLURM, a time-limit signal after `fit` (Lightning's handler gone) requeues the job
+    (`scontrol requeue`, rank 0) and ends the process, instead of killing it by the default action;
+    a signal that a requeue mechanism still handles (submitit's) is left to it."""
+    calls = tmp_path / "scontrol.args"
+    scontrol = tmp_path / "bin" / "scontrol"
+    scontrol.parent.mkdir()
+    scontrol.write_text(f"#!/bin/sh\necho \"$@\" >> {calls}\n")
+    scontrol.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{scontrol.parent}:{os.environ['PATH']}")
+    for key, value in {"SLURM_NTASKS": "2", "SLURM_JOB_NAME": "rnnpose", "SLURM_JOB_ID": "77"}.items():
+        monkeypatch.setenv(key, value)
+    previous = signal.signal(signal.SIGUSR1, signal.SIG_DFL)
+    try:
+        assert requeue_on_time_limit_after_training(is_global_zero=True)
+        with pytest.raises(SystemExit):
+            os.kill(os.getpid(), signal.SIGUSR1)
+            time.sleep(1)  # the handler runs here
+        assert calls.read_text().split() == ["requeue", "77"]
+        def mechanism(signum, frame):
+            pass
+
+        signal.signal(signal.SIGUSR1, mechanism)
+        assert not requeue_on_time_limit_after_training(is_global_zero=True)
+        assert signal.getsignal(signal.SIGUSR1) is mechanism
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
 
 
 # --- resuming -----------------------------------------------------------------------------

@@ -117,36 +117,48 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
     return torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
 
 
+def rank_split_weights(steps: int, out: Path) -> None:
+    """Write to `out` the initial weights and those of one process after `steps` steps of 2 ranks'
+    batches of 2, computed as DDP splits them; the network built as train() builds it."""
+    overrides = [*DDP, f"data.train_size={4 * steps}", f"trainer.max_steps={steps}"]
+    with composed("train", overrides, out.parent) as cfg:
+        apply_ablations(cfg)
+        L.seed_everything(cfg.seed, workers=True)
+        datamodule = instantiate_datamodule(cfg.data)
+        module = instantiate(cfg.module, _partial_=True)(
+            net=instantiate(cfg.model), loss=instantiate(cfg.loss), renderer=instantiate(cfg.renderer),
+            patch_size=datamodule.patch_size, patch_padding=datamodule.patch_padding)
+    initial = {k: v.clone() for k, v in module.state_dict().items()}
+    datamodule.setup("fit")
+    module.objects = datamodule.objects
+    loader = datamodule.train_dataloader()
+    optimizer = module.optimizer_factory(params=module.parameters())
+    module.train()
+    for step in range(steps):
+        optimizer.zero_grad()
+        for rank in range(2):
+            first = (2 * step + rank) * 2
+            batch = loader.collate_fn([loader.dataset[i] for i in range(first, first + 2)])
+            (module.training_step(batch, 0) / 2).backward()
+        optimizer.step()
+    torch.save({"initial": initial, "trained": module.state_dict()}, out)
+
+
 @pytest.fixture(scope="module")
 def rank_split(tmp_path_factory) -> callable:
-    """The initial weights and those of one process after `steps` steps of 2 ranks' batches of 2,
-    computed as DDP splits them (once per step count); built as train() builds them."""
+    """(initial, trained) weights of `rank_split_weights`, once per step count, computed in a process
+    of its own: this one keeps no PyTorch threads that would compete with the cluster's jobs."""
     runs = {}
 
     def weights(steps: int) -> tuple[dict, dict]:
         if steps not in runs:
-            overrides = [*DDP, f"data.train_size={4 * steps}", f"trainer.max_steps={steps}"]
-            with composed("train", overrides, tmp_path_factory.mktemp(f"rank_split_{steps}")) as cfg:
-                apply_ablations(cfg)
-                L.seed_everything(cfg.seed, workers=True)
-                datamodule = instantiate_datamodule(cfg.data)
-                module = instantiate(cfg.module, _partial_=True)(
-                    net=instantiate(cfg.model), loss=instantiate(cfg.loss), renderer=instantiate(cfg.renderer),
-                    patch_size=datamodule.patch_size, patch_padding=datamodule.patch_padding)
-            initial = {k: v.clone() for k, v in module.state_dict().items()}
-            datamodule.setup("fit")
-            module.objects = datamodule.objects
-            loader = datamodule.train_dataloader()
-            optimizer = module.optimizer_factory(params=module.parameters())
-            module.train()
-            for step in range(steps):
-                optimizer.zero_grad()
-                for rank in range(2):
-                    first = (2 * step + rank) * 2
-                    batch = loader.collate_fn([loader.dataset[i] for i in range(first, first + 2)])
-                    (module.training_step(batch, 0) / 2).backward()
-                optimizer.step()
-            runs[steps] = initial, {k: v.detach().clone() for k, v in module.state_dict().items()}
+            out = tmp_path_factory.mktemp(f"rank_split_{steps}") / "weights.pt"
+            code = (f"import sys; sys.path.insert(0, {str(REPO / 'tests')!r}); from pathlib import Path; "
+                    f"from test_slurm import rank_split_weights; rank_split_weights({steps}, Path({str(out)!r}))")
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900)
+            assert done.returncode == 0, done.stderr[-3000:]
+            saved = torch.load(out, weights_only=False)
+            runs[steps] = saved["initial"], saved["trained"]
         return runs[steps]
 
     return weights
@@ -315,7 +327,9 @@ def test_two_node_ddp_by_sbatch_past_its_time_limit_resumes_where_it_was(tmp_pat
     resumed = [int(s) for s in re.findall(r"resuming from \S+\.ckpt at step (\d+)", rank0)]
     print(f"time limit (sbatch): saves at steps {signalled}, resumed at {resumed}")
     assert "submitit" not in out and "SIGUSR1: the checkpoint is saved at the end of this step" in out
-    assert signalled and resumed == signalled and 0 < resumed[0] < steps
+    # a signal after the last step requeues too: the job then resumes at trainer.max_steps
+    assert signalled and resumed[:len(signalled)] == signalled and set(resumed[len(signalled):]) <= {steps}
+    assert 0 < resumed[0] < steps
     assert _logged_steps(run_dir) == list(range(steps))
     assert torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["global_step"] == steps
 

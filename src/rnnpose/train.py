@@ -43,7 +43,7 @@ from rnnpose.hydra_utils import (
     resume_path,
     select_device,
 )
-from rnnpose.lightning_modules.checkpointing import TrainingInterrupted
+from rnnpose.lightning_modules.checkpointing import TrainingInterrupted, requeue_on_time_limit_after_training
 from rnnpose.refiner import Refiner
 from rnnpose.resume import check_resume
 from rnnpose.run_folder import hold
@@ -114,6 +114,7 @@ def _train(cfg: DictConfig, output_dir: Path) -> dict | None:
     try:
         with ddp_relaunch_under_multirun():
             trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
+        requeue_on_time_limit_after_training(trainer.is_global_zero)
         record = None
         if cfg.evaluate and trainer.is_global_zero:
             record = final_comparison(trainer, module, datamodule, cfg, output_dir)
