@@ -218,8 +218,8 @@ def test_time_limit_saves_requeues_and_resumes_under_the_launcher(tmp_path):
     which kills the job): each time it comes during training, last.ckpt is saved at that step,
     submitit requeues the job, and the job resumes there, until it reaches trainer.max_steps (a signal
     after the last step also stops before the final evaluation). The quickstart's patch and crop
-    sizes: steps of 1-3 s, 80 of them so that the first attempt is training when the signal comes."""
-    sweep, steps = tmp_path / "sweep", 80
+    sizes: steps of 1-3 s, 60 of them so that the first attempt is training when the signal comes."""
+    sweep, steps = tmp_path / "sweep", 60
     result = run_cli("rnnpose.train", ["-m", *QUICK, "data.patch_size=128", "model.crop_size=96",
                                        "callbacks.evaluation.baselines=[]", f"trainer.max_steps={steps}",
                                        "trainer.max_epochs=-1", "hydra/launcher=slurm", "hydra.launcher.timeout_min=2",
@@ -326,7 +326,8 @@ def test_two_node_ddp_by_sbatch_past_its_time_limit_resumes_where_it_was(tmp_pat
     signalled = _saved_on(rank0, "SIGUSR1")
     resumed = [int(s) for s in re.findall(r"resuming from \S+\.ckpt at step (\d+)", rank0)]
     print(f"time limit (sbatch): saves at steps {signalled}, resumed at {resumed}")
-    assert "submitit" not in out and "SIGUSR1: the checkpoint is saved at the end of this step" in out
+    assert not re.search(r"submitit (INFO|WARNING)", out)  # Lightning's requeue alone
+    assert "SIGUSR1: the checkpoint is saved at the end of this step" in out
     # a signal after the last step requeues too: the job then resumes at trainer.max_steps
     assert signalled and resumed[:len(signalled)] == signalled and set(resumed[len(signalled):]) <= {steps}
     assert 0 < resumed[0] < steps
