@@ -200,9 +200,7 @@ class LastCheckpoint(Checkpoint):
             return
         signum = self._agreed_signal(trainer, pl_module)
         if signum or self.period.due(trainer):
-            path = self.save(trainer)
-            if signum:
-                self._stop = (signum, trainer.global_step, path)
+            self._save_for(trainer, signum)
 
     def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch, batch_idx: int) -> None:
         # The stop saved at the end of the last step comes here, once Lightning has logged that step.
@@ -217,9 +215,7 @@ class LastCheckpoint(Checkpoint):
         # evaluation is left to the resumed run, which may have the time the signal said is short.
         signum = self._agreed_signal(trainer, pl_module)
         if self._stop is None or self._stop[1] != trainer.global_step:
-            path = self.save(trainer)
-            if signum:
-                self._stop = (signum, trainer.global_step, path)
+            self._save_for(trainer, signum)
         if self._stop is not None:
             self._interrupt(trainer)
         self._restore()
@@ -232,6 +228,12 @@ class LastCheckpoint(Checkpoint):
         """The largest signal number any rank received (0: none); every rank must call it."""
         return int(trainer.strategy.reduce(torch.tensor(self._signal or 0, device=pl_module.device),
                                            reduce_op="max"))
+
+    def _save_for(self, trainer: L.Trainer, signum: int) -> None:
+        """Save now; with a signal (0: none), record the stop that follows at this step."""
+        path = self.save(trainer)
+        if signum:
+            self._stop = (signum, trainer.global_step, path)
 
     def _interrupt(self, trainer: L.Trainer) -> None:
         """Flush the loggers, hand the saved stop's signal to the handler it replaced when that is a
