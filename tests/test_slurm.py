@@ -93,7 +93,7 @@ def _wait_for(predicate, what: str, timeout: float):
 
 def _job_ended(job: str) -> str | None:
     states = {row["State"].split()[0] for row in _sacct(job)}
-    return next(iter(states)) if states and not states & {"PENDING", "RUNNING", "REQUEUED"} else None
+    return ",".join(sorted(states)) if states and not states & {"PENDING", "RUNNING", "REQUEUED"} else None
 
 
 def _logged_steps(run_dir: Path) -> list[int]:
@@ -257,8 +257,11 @@ def test_ablation_sweep_with_a_failing_job(tmp_path):
     assert "1 of 4 jobs failed: #1" in output
     finished = sorted(p.parent.name for p in sweep.glob("*/metrics.json"))
     assert finished == ["full_seed0", "no_sim_score_seed0", "no_sim_score_seed1"]
-    rows = _sacct(failed.group(1).split("_")[0])
-    assert len(rows) == 4 and {row["State"] for row in rows} == {"COMPLETED"}  # a failed training, not a lost job
+    array = failed.group(1).split("_")[0]
+    # submitit reads a task's result as soon as its pickle is written; SLURM ends the task a moment later
+    assert _wait_for(lambda: _job_ended(array), "the array's end", 120) == "COMPLETED"  # a failed training, not a lost job
+    rows = _sacct(array)
+    assert len(rows) == 4 and {row["State"] for row in rows} == {"COMPLETED"}
     starts = sorted((row["Start"], row["End"]) for row in rows)
     assert all(sum(s <= start < e for s, e in starts) <= 2 for start, _ in starts)  # two at a time
 
@@ -366,6 +369,12 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _marked(marker: str) -> list[int]:
+    """The pids of the processes whose command line holds `marker`."""
+    found = subprocess.run(["pgrep", "-f", marker], capture_output=True, text=True)
+    return [int(pid) for pid in found.stdout.split()]
+
+
 def _script(command: str) -> subprocess.CompletedProcess:
     result = subprocess.run([str(SCRIPT), command], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -373,12 +382,20 @@ def _script(command: str) -> subprocess.CompletedProcess:
 
 
 def test_down_stops_its_daemons_and_leaves_etc_as_it_was(tmp_path):
-    """down, up, down: the second down leaves /etc as the first did and no daemon of the cluster;
-    then up again for whatever runs next."""
+    """down, up, down: the first down cancels a job still running (none of its processes outlives the
+    cluster), the second leaves /etc as the first did and no daemon of the cluster; then up again
+    for whatever runs next."""
     started = _daemons()
     assert set(started) == {"munged", "mariadb", "slurmdbd", "slurmctld", "slurmd-n1", "slurmd-n2"}
+    marker = f"rnnpose-down-{os.getpid()}"
+    job = subprocess.run(["sbatch", "--parsable", "-o", str(tmp_path / "sleep.out"), "--wrap",
+                          f"{sys.executable} -c 'import time; time.sleep(600)' {marker}"], capture_output=True,
+                         text=True, timeout=60, check=True).stdout.strip().split(";")[0]
+    _wait_for(lambda: _marked(marker), "the sleeping job's start", 120)
     try:
-        _script("down")
+        down = _script("down")
+        assert f"cancelled the jobs in the queue: {job}" in down.stdout
+        assert not _marked(marker)  # the job's process went with it
         assert not any(_alive(pid) for pid in started.values()) and not _daemons()
         etc = _etc()
         up = _script("up")

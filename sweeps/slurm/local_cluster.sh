@@ -5,7 +5,8 @@
 #   sweeps/slurm/local_cluster.sh up       install what is missing, start the daemons, wait until both nodes are idle
 #   eval "$(sweeps/slurm/local_cluster.sh env)"   point sbatch, squeue, sacct, scontrol and submitit at it
 #   sweeps/slurm/local_cluster.sh status   the daemons, the nodes and the queue
-#   sweeps/slurm/local_cluster.sh down     stop the daemons it started (their pid files), restore /etc/hosts
+#   sweeps/slurm/local_cluster.sh down     cancel the queue's jobs, stop the daemons it started (their pid files),
+#                                          restore /etc/hosts
 #
 # Everything (configuration, munge key and socket, database, spool, logs, pid files) lives under
 # $RNNPOSE_SLURM_DIR (default /tmp/rnnpose-slurm); ports from $RNNPOSE_SLURM_PORT (default 16817) on.
@@ -230,8 +231,19 @@ stop_pid() {  # stop_pid NAME PIDFILE: SIGTERM, then SIGKILL after 20 s
     rm -f "$file"
 }
 
+cancel_jobs() {  # the cluster's jobs, cancelled and waited for: no job's processes outlive its daemons
+    running "$DIR/run/slurmctld.pid" || return 0
+    local jobs
+    jobs=$(timeout 30 squeue -h -o %A 2>/dev/null | sort -u | tr '\n' ' ') || return 0
+    [[ -n ${jobs// /} ]] || return 0
+    timeout 30 scancel $jobs || true
+    for ((i = 0; i < 120; i++)); do [[ -z $(timeout 10 squeue -h -o %A 2>/dev/null) ]] && break; sleep 0.5; done
+    echo "cancelled the jobs in the queue: $jobs"
+}
+
 down() {
     export SLURM_CONF=$CONF
+    cancel_jobs
     for node in "${NODES[@]}"; do stop_pid "slurmd $node" "$DIR/run/slurmd-$node.pid"; done
     stop_pid slurmctld "$DIR/run/slurmctld.pid"
     stop_pid slurmdbd "$DIR/run/slurmdbd.pid"
