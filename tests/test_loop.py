@@ -15,7 +15,7 @@ from rnnpose.data_modules.synthetic import SampleSettings, SyntheticPoseDataset
 from rnnpose.checkpoint import trained_network_config
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.perturb import PAPER_ROBUST
-from rnnpose.losses import RNNPoseLoss, correspondence_loss, model_alignment_loss
+from rnnpose.losses import RNNPoseLoss, correspondence_loss, model_alignment_loss, shown_targets
 from rnnpose.metrics import add_s_error
 from rnnpose.models import DISField, GradientMode, OracleField, RecurrentField, RefinementLoop
 from rnnpose.models.classical_flow import dis_flow
@@ -299,6 +299,37 @@ def test_correspondence_loss_gradcheck_and_masking():
     assert float(loss[1]) == 0.0
     expected = (flow - gt).abs().sum(1)[0][valid[0]].sum() / (2 * 5 * 5)  # RAFT: mean over pixels and channels
     assert torch.allclose(loss[0], expected)
+
+
+def test_shown_targets_are_the_visible_pixels_the_flow_lands_on():
+    flow = torch.zeros(1, 2, 4, 5)
+    flow[:, 0] = 1.2  # every pixel's target one pixel to the right (rounded)
+    shown = torch.zeros(1, 4, 5, dtype=torch.bool)
+    shown[0, 1:3, 2:4] = True
+    expected = torch.zeros(1, 4, 5, dtype=torch.bool)
+    expected[0, 1:3, 1:3] = True
+    assert torch.equal(shown_targets(flow, shown), expected)
+    flow[:, 0] = 5.0  # off the crop on the right: shown nowhere, even where the clamped pixel is visible
+    assert not shown_targets(flow, torch.ones(1, 4, 5, dtype=torch.bool)).any()
+
+
+def test_correspondence_loss_on_shown_targets_only(batch, objects, renderer):
+    """loss.corr_shown_only: L_corr leaves out the pixels whose target the visible mask hides."""
+    torch.manual_seed(0)
+    out, objs = run(build(overrides=TINY), batch, objects, renderer)
+
+    def corr(shown_only: bool, mask_gt) -> torch.Tensor:
+        loss = RNNPoseLoss(w_ma=0.0, w_desc=0.0, corr_shown_only=shown_only)
+        return loss(out, objs, Pose.from_4x4(batch["T_gt"]), batch["K"], batch["depth_gt"], mask_gt)[1]["loss_corr"]
+
+    everything = corr(False, batch["mask_gt"])
+    shown = corr(True, batch["mask_gt"])
+    half = batch["mask_gt"].clone()
+    half[..., : half.shape[-1] // 2] = False  # an occluder over the left half of each patch
+    assert (shown <= everything + 1e-6).all() and (corr(True, half) < shown).all()
+    assert torch.equal(corr(True, torch.zeros_like(half)), torch.zeros(4))
+    with pytest.raises(ValueError, match="corr_shown_only=true needs mask_gt"):
+        corr(True, None)
 
 
 def test_evaluation_mode_may_run_more_cycles_than_training(batch, objects, renderer):

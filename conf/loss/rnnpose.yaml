@@ -5,6 +5,7 @@ w_ma: ${default:}
 w_corr: ${default:}
 w_desc: ${default:}
 symmetric_aware: ${default:}
+corr_shown_only: ${default:}       # L_corr only where the observed image shows the target (off: the hidden ones too, as the paper's code)
 pos_radius: ${default:}            # descriptor positives / negatives, fractions of the diameter
 safe_radius: ${default:}
 num_samples: ${default:}           # foreground anchors per crop

@@ -20,7 +20,7 @@ from torch import Tensor
 
 from rnnpose.geometry import Camera, Pose
 from rnnpose.geometry.crops import crop_image
-from rnnpose.geometry.fields import ground_truth_flow
+from rnnpose.geometry.fields import ground_truth_flow, pixel_grid
 from rnnpose.geometry.nearest import knn
 from rnnpose.objects.batch import ObjectBatch
 
@@ -266,6 +266,18 @@ def correspondence_loss(flow: Tensor, flow_gt: Tensor, valid: Tensor) -> Tensor:
     return err.flatten(1).mean(-1)
 
 
+def shown_targets(flow_gt: Tensor, shown: Tensor) -> Tensor:
+    """Which reference pixels' targets the observed crop shows: ``B x S x S`` bool, true where
+    ``x + flow_gt`` (rounded to the nearest pixel) falls inside the crop on a pixel of ``shown``
+    (``B x S x S`` bool, the object's visible pixels in the observed crop)."""
+    B, _, H, W = flow_gt.shape
+    target = (flow_gt.permute(0, 2, 3, 1) + pixel_grid(H, W, flow_gt.dtype, flow_gt.device)).round()
+    x, y = target[..., 0], target[..., 1]
+    inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
+    index = (y.clamp(0, H - 1) * W + x.clamp(0, W - 1)).long().flatten(1)  # B x HW
+    return inside & torch.gather(shown.flatten(1), 1, index).view(B, H, W)
+
+
 # --- the training objective ---------------------------------------------------------------
 
 
@@ -280,16 +292,21 @@ class RNNPoseLoss:
     Args:
         w_ma, w_corr, w_desc: term weights.
         symmetric_aware: closest-point L_ma for symmetric objects.
+        corr_shown_only: L_corr only on the reference pixels whose target the observed image shows
+            (`shown_targets` of the visible mask `mask_gt`); off, it also supervises the targets
+            that clutter or occluders hide, as the paper's code does.
         pos_radius, safe_radius, num_samples, num_bg_samples, paired: `DescriptorSampling`'s.
     """
 
     def __init__(self, w_ma: float = 1.0, w_corr: float = 0.5, w_desc: float = 1.0, *, symmetric_aware: bool = True,
+                 corr_shown_only: bool = False,
                  pos_radius: float = DescriptorSampling.pos_radius, safe_radius: float = DescriptorSampling.safe_radius,
                  num_samples: int = DescriptorSampling.num_samples,
                  num_bg_samples: int = DescriptorSampling.num_bg_samples,
                  paired: bool = DescriptorSampling.paired) -> None:
         self.w_ma, self.w_corr, self.w_desc = float(w_ma), float(w_corr), float(w_desc)
         self.symmetric_aware = symmetric_aware
+        self.corr_shown_only = bool(corr_shown_only)
         self.sampling = DescriptorSampling(pos_radius=pos_radius, safe_radius=safe_radius, num_samples=num_samples,
                                            num_bg_samples=num_bg_samples, paired=paired)
 
@@ -315,6 +332,8 @@ class RNNPoseLoss:
             T_target = objects.nearest_twin(T_gt, cycle.T_ref) if self.symmetric_aware else T_gt
             flow_gt, valid = (ground_truth_flow(cycle.render_depth, cycle.camera, cycle.T_ref, T_target)
                               if self.w_corr else (None, None))
+            if self.w_corr and self.corr_shown_only:
+                valid = valid & self._shown(flow_gt, cycle, K, mask_gt)
             for it in cycle.iterations:
                 if self.w_ma:
                     terms["loss_ma"] = terms["loss_ma"] + model_alignment_loss(it.T_m2c, T_gt, points, sym)
@@ -331,6 +350,15 @@ class RNNPoseLoss:
                 terms["loss_desc"] = terms["loss_desc"] + loss / len(output.cycles)
         total = self.w_ma * terms["loss_ma"] + self.w_corr * terms["loss_corr"] + self.w_desc * terms["loss_desc"]
         return total, terms
+
+    def _shown(self, flow_gt: Tensor, cycle, K: Tensor, mask_gt: Tensor | None) -> Tensor:
+        """`shown_targets` of the visible mask cropped as the cycle's observed crop."""
+        if mask_gt is None:
+            raise ValueError("loss.corr_shown_only=true needs mask_gt, the observed patch's visible mask")
+        P, S = mask_gt.shape[-1], flow_gt.shape[-1]
+        shown, _ = crop_image(mask_gt[:, None].to(flow_gt.dtype), Camera.from_K(K.to(flow_gt.dtype), (P, P)),
+                              cycle.box.to(flow_gt.dtype), S, mode="nearest")
+        return shown_targets(flow_gt, shown[:, 0] > 0.5)
 
     def _descriptor_term(self, cycle, T_gt: Pose, objects: ObjectBatch, K, depth_gt, mask_gt, generator):
         P = depth_gt.shape[-1]
