@@ -21,6 +21,7 @@ from rnnpose.diagnostics import (
     first_flow_fit,
     first_iteration,
     flow_fit_sums,
+    radial_component,
     summarise,
     trajectory_errors,
 )
@@ -102,6 +103,27 @@ def test_flow_fit_of_scaled_and_zero_fields():
     assert fits["scaled"]["slope"] == pytest.approx(0.12) and fits["scaled"]["correlation"] == pytest.approx(1.0)
     assert fits["zero"]["slope"] == 0 and math.isnan(fits["zero"]["correlation"])
     assert fits["zero"]["pixels"] == 2 * 2 * 16 * 16
+    # the truth moves 2 cm closer: its edge outward by r_eq (16 px / sqrt(pi)) x 0.8 / 0.78 - r_eq
+    outward = float(radial_component(true, depth > 0)[0])
+    assert outward == pytest.approx(16 / math.sqrt(math.pi) * (0.8 / 0.78 - 1), rel=0.02)
+    assert fits["scaled"]["radial_slope"] == pytest.approx(0.12, rel=1e-5) and fits["scaled"]["instances"] == 2
+    assert fits["scaled"]["radial_bias_px"] == pytest.approx(-0.88 * outward, rel=1e-5)
+    assert fits["zero"]["radial_slope"] == 0 and fits["zero"]["radial_rms_px"] == pytest.approx(outward, rel=1e-5)
+
+
+def test_radial_component_is_the_budgets_radial_bias():
+    """A field b (x - c) / r_eq on the pixels has radial component b px; a translation has none."""
+    used = torch.zeros(1, 20, 20, dtype=torch.bool)
+    used[0, 3:15, 5:11] = True
+    grid = torch.stack(torch.meshgrid(torch.arange(20.0), torch.arange(20.0), indexing="xy"))  # 2 x S x S, (x, y)
+    centre = torch.tensor([7.5, 8.5])[:, None, None]
+    r_eq = math.sqrt(72 / math.pi)
+    scale = 0.25 * (grid - centre)[None] / r_eq
+    shift = torch.tensor([0.7, -0.3])[None, :, None, None].expand(1, 2, 20, 20)
+    assert float(radial_component(scale, used)[0]) == pytest.approx(0.25)
+    assert float(radial_component(scale + shift, used)[0]) == pytest.approx(0.25)
+    assert abs(float(radial_component(shift, used)[0])) < 1e-6
+    assert math.isnan(float(radial_component(scale, torch.zeros_like(used))[0]))
 
 
 def test_a_constant_trajectory_keeps_constant_errors():

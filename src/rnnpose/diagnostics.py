@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 
 from rnnpose.geometry import Pose
-from rnnpose.geometry.fields import ground_truth_flow
+from rnnpose.geometry.fields import ground_truth_flow, pixel_grid
 from rnnpose.metrics import median, pose_errors
 from rnnpose.objects.batch import ObjectBatch
 from rnnpose.objects.registry import ObjectRegistry
@@ -106,23 +106,56 @@ def flow_fit_sums(output: RefinerOutput, objects: ObjectBatch, T_gt: Tensor, kee
     used = valid & cycle.render_mask.to(valid.device)
     if keep is not None:
         used = used & keep.to(used.device)[:, None, None]
+    flow = cycle.iterations[0].flow.detach().double()
+    rp, rt = radial_component(flow, used), radial_component(true, used)  # B each, NaN without pixels
+    shown = ~torch.isnan(rp)
+    rp, rt = rp[shown], rt[shown]
     used = used[:, None].expand_as(true)  # B x 2 x S x S
-    p, t = cycle.iterations[0].flow.detach().double()[used], true[used]
+    p, t = flow[used], true[used]
     return np.array([float(x) for x in ((p * t).sum(), (t * t).sum(), (p * p).sum(), p.sum(), t.sum())]
-                    + [float(used.sum())])
+                    + [float(used.sum())]
+                    + [float(x) for x in ((rp * rt).sum(), (rt * rt).sum(), (rp * rp).sum(), rp.sum(), rt.sum())]
+                    + [float(shown.sum())])
+
+
+def radial_component(flow: Tensor, used: Tensor) -> Tensor:
+    """The radial (scale) part of each sample's `flow` (`B x 2 x S x S`) on its pixels `used`
+    (`B x S x S`): the least-squares `s` of `flow = s (x - c)` (`c` the pixels' centroid), in pixels
+    at the equivalent radius `sqrt(n / pi)`, outward positive, as the precision budget's radial
+    bias is measured (`B`; NaN for a sample without pixels)."""
+    grid = pixel_grid(*flow.shape[-2:], dtype=flow.dtype, device=flow.device).permute(2, 0, 1)  # 2 x S x S
+    weight = used[:, None].to(flow.dtype)  # B x 1 x S x S
+    n = weight.sum((1, 2, 3))
+    centre = (grid * weight).sum((2, 3)) / n.clamp(min=1)[:, None]  # B x 2
+    d = (grid - centre[..., None, None]) * weight  # B x 2 x S x S
+    scale = (flow * d).sum((1, 2, 3)) / (d * d).sum((1, 2, 3))
+    return torch.where(n > 0, scale * torch.sqrt(n / np.pi), torch.nan)
+
+
+def _fit(pt: float, tt: float, pp: float, ps: float, ts: float, n: float) -> tuple[float, float]:
+    """Slope through 0 and Pearson's correlation of p on t from their sums (NaN where undefined)."""
+    cov, var_p, var_t = pt - ps * ts / n, pp - ps * ps / n, tt - ts * ts / n
+    correlation = cov / np.sqrt(var_p * var_t) if var_p > 0 and var_t > 0 else float("nan")
+    return (float(pt / tt) if tt > 0 else float("nan")), float(correlation)
 
 
 def first_flow_fit(sums: np.ndarray | None) -> dict[str, float]:
-    """`slope` (least squares of the predicted on the pose-induced flow, through 0: 1 for the truth,
-    0 for a field that does not move), `correlation` (Pearson's; NaN for a constant field) and
-    `pixels` from `flow_fit_sums`, pooled over instances; NaNs without sums."""
+    """From `flow_fit_sums`, pooled over instances: `slope` (least squares of the predicted on the
+    pose-induced flow, through 0: 1 for the truth, 0 for a field that does not move), `correlation`
+    (Pearson's; NaN for a constant field) and `pixels`; of the radial components
+    (`radial_component`, one per instance): `radial_slope`, `radial_correlation`, `radial_bias_px`
+    (mean of predicted minus true, outward positive) and `radial_rms_px` (root mean square of
+    that difference, what the precision budget tolerates), and `instances`. NaNs without sums."""
+    keys = ("slope", "correlation", "pixels", "radial_slope", "radial_correlation", "radial_bias_px",
+            "radial_rms_px", "instances")
     if sums is None or sums[5] == 0:
-        return {"slope": float("nan"), "correlation": float("nan"), "pixels": 0.0}
-    pt, tt, pp, ps, ts, n = sums
-    cov, var_p, var_t = pt - ps * ts / n, pp - ps * ps / n, tt - ts * ts / n
-    correlation = cov / np.sqrt(var_p * var_t) if var_p > 0 and var_t > 0 else float("nan")
-    return {"slope": float(pt / tt) if tt > 0 else float("nan"), "correlation": float(correlation),
-            "pixels": float(n)}
+        return {**dict.fromkeys(keys, float("nan")), "pixels": 0.0, "instances": 0.0}
+    slope, correlation = _fit(*sums[:6])
+    pt, tt, pp, ps, ts, m = sums[6:12]
+    radial_slope, radial_correlation = _fit(pt, tt, pp, ps, ts, m)
+    return {"slope": slope, "correlation": correlation, "pixels": float(sums[5]), "radial_slope": radial_slope,
+            "radial_correlation": radial_correlation, "radial_bias_px": float((ps - ts) / m),
+            "radial_rms_px": float(np.sqrt(max(pp - 2 * pt + tt, 0.0) / m)), "instances": float(m)}
 
 
 def first_iteration(traj: Trajectories) -> dict[str, float]:
@@ -284,7 +317,10 @@ def first_iteration_line(traj: Trajectories) -> str:
     fit = first_iteration(traj)
     return (f"First iteration (cycle 1, iteration 1), against the pose-induced flow on the rendered foreground "
             f"({fit['pixels']:.0f} flow values of {len(traj.objects)} instances pooled): slope {fit['slope']:.3f}, "
-            f"correlation {fit['correlation']:.3f}; median depth step {fit['depth_step_mm']:.2f} mm.")
+            f"correlation {fit['correlation']:.3f}; its radial (scale) part at the silhouette's equivalent radius, "
+            f"one per instance: slope {fit['radial_slope']:.3f}, correlation {fit['radial_correlation']:.3f}, "
+            f"error {fit['radial_bias_px']:+.3f} px on average, {fit['radial_rms_px']:.3f} px root mean square; "
+            f"median depth step {fit['depth_step_mm']:.2f} mm.")
 
 
 def report(runs: Sequence[Trajectories], title: str = "") -> str:
