@@ -231,6 +231,9 @@ class LastCheckpoint(Checkpoint):
 
     def _save_for(self, trainer: L.Trainer, signum: int) -> None:
         """Save now; with a signal (0: none), record the stop that follows at this step."""
+        if signum and trainer.is_global_zero:
+            log.warning("%s: the checkpoint is saved at the end of step %d, then training stops",
+                        signal.Signals(signum).name, trainer.global_step)
         path = self.save(trainer)
         if signum:
             self._stop = (signum, trainer.global_step, path)
@@ -266,8 +269,12 @@ class LastCheckpoint(Checkpoint):
                 raise KeyboardInterrupt  # Ctrl-C twice: stop now
             return
         self._signal = signum
-        log.warning("%s: the checkpoint is saved at the end of this step, then training stops%s",
-                    signal.Signals(signum).name, " (Ctrl-C again: stop at once)" if signum == signal.SIGINT else "")
+        # Not through logging: a handler runs between two bytecodes of the main thread, which may be
+        # inside a write to the same log file (a reentrant write raises and the line is lost). The
+        # logged line comes with the save, at the step's end.
+        again = " (Ctrl-C again: stop at once)" if signum == signal.SIGINT else ""
+        os.write(2, f"{signal.Signals(signum).name}: the checkpoint is saved at the end of this step, then "
+                    f"training stops{again}\n".encode())
 
 
 def requeue_on_time_limit_after_training(is_global_zero: bool, requeue_signal: int = signal.SIGUSR1) -> bool:

@@ -127,11 +127,16 @@ def test_a_save_failing_half_way_leaves_the_previous_checkpoint(tmp_path, monkey
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_signal_saves_the_step_it_arrived_in_and_stops(signum, tmp_path):
+def test_signal_saves_the_step_it_arrived_in_and_stops(signum, tmp_path, capfd, caplog):
+    """The handler says so at once on stderr (not through logging: the main thread may be inside a
+    write to the same log file); the logged line comes with the save."""
     handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
-    with pytest.raises(TrainingInterrupted) as stop:  # the signal arrives during the third step
-        _train(tmp_path, "trainer.max_steps=20", *_probe(step=2, signum=int(signum)))
+    with pytest.raises(TrainingInterrupted) as stop, caplog.at_level(logging.WARNING):
+        _train(tmp_path, "trainer.max_steps=20", *_probe(step=2, signum=int(signum)))  # arrives in the third step
     assert stop.value.signum == signum and stop.value.step == 3
+    name = signal.Signals(signum).name
+    assert f"{name}: the checkpoint is saved at the end of this step, then training stops" in capfd.readouterr().err
+    assert f"{name}: the checkpoint is saved at the end of step 3, then training stops" in caplog.text
     assert load_checkpoint(tmp_path / "checkpoints" / "last.ckpt")["global_step"] == 3
     assert not (tmp_path / "metrics.json").exists()  # stopped: no final evaluation
     assert {s: signal.getsignal(s) for s in handlers} == handlers

@@ -106,11 +106,9 @@ def _logged_steps(run_dir: Path) -> list[int]:
 
 
 def _saved_on(log: str, signal_name: str) -> list[int]:
-    """The steps at which `log` says a checkpoint was saved on `signal_name`: the save logged after
-    each "<signal>: the checkpoint is saved" (the later "during training" line may be cut short by
-    the requeue that ends the job)."""
-    return [int(s) for s in re.findall(signal_name + r": the checkpoint is saved.*\n(?:.*\n)*?.*saved \S+last\.ckpt "
-                                       r"at step (\d+)", log)]
+    """The steps at which `log` says a checkpoint was saved on `signal_name` (the line logged with
+    the save; the later "during training" line may be cut short by the requeue that ends the job)."""
+    return [int(s) for s in re.findall(signal_name + r": the checkpoint is saved at the end of step (\d+)", log)]
 
 
 def _weights(path: Path) -> dict[str, torch.Tensor]:
@@ -306,7 +304,7 @@ def test_two_node_ddp_by_sbatch_requeued_from_outside_resumes_where_it_was(tmp_p
     signalled = _saved_on(rank0, "SIGTERM")
     resumed = [int(s) for s in re.findall(r"resuming from \S+last\.ckpt at step (\d+)", rank0)]
     print(f"requeue (sbatch): saves at steps {signalled}, resumed at {resumed}")
-    assert "SIGTERM: the checkpoint is saved at the end of this step" in out
+    assert "SIGTERM: the checkpoint is saved at the end of this step" in out  # at once, on stderr
     assert resumed == signalled and 2 <= resumed[0] < steps
     assert _logged_steps(run_dir) == list(range(steps))
     assert torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["global_step"] == steps
