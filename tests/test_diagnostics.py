@@ -109,6 +109,8 @@ def test_flow_fit_of_scaled_and_zero_fields():
     assert fits["scaled"]["radial_slope"] == pytest.approx(0.12, rel=1e-5) and fits["scaled"]["instances"] == 2
     assert fits["scaled"]["radial_bias_px"] == pytest.approx(-0.88 * outward, rel=1e-5)
     assert fits["zero"]["radial_slope"] == 0 and fits["zero"]["radial_rms_px"] == pytest.approx(outward, rel=1e-5)
+    assert fits["zero"]["radial_pred_rms_px"] == 0 and fits["zero"]["radial_true_rms_px"] == pytest.approx(outward, rel=1e-5)
+    assert fits["scaled"]["radial_pred_rms_px"] == pytest.approx(0.12 * outward, rel=1e-5)
 
 
 def test_radial_component_is_the_budgets_radial_bias():

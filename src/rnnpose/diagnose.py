@@ -7,9 +7,9 @@ beside the initial poses (identity) and the oracle with the same loop.
         data.objects.models_dir=PATH/models split=val perturb@data.eval_noise=NOISE   # a synthetic held-out set
 
 Prints and writes in the run directory `iterations.md` (per object at the end of each cycle, the
-first iteration's flow slope and correlation against the pose-induced flow and its median depth
-step, and every iteration with the signs of the depth steps), `first_iteration.json` (those three
-figures per refiner), `iterations.png` (the mean over objects),
+first iteration's flow slope and correlation against the pose-induced flow, its radial part
+against the truth's and its median depth step, and every iteration with the signs of the depth
+steps), `first_iteration.json` (those figures per refiner), `iterations.png` (the mean over objects),
 `iterations_per_object.png` and `per_iteration.csv` (every instance's errors after every
 iteration). `beside=[...]` names the refiners run beside it (identity, oracle, classical).
 """

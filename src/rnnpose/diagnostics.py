@@ -144,10 +144,11 @@ def first_flow_fit(sums: np.ndarray | None) -> dict[str, float]:
     pose-induced flow, through 0: 1 for the truth, 0 for a field that does not move), `correlation`
     (Pearson's; NaN for a constant field) and `pixels`; of the radial components
     (`radial_component`, one per instance): `radial_slope`, `radial_correlation`, `radial_bias_px`
-    (mean of predicted minus true, outward positive) and `radial_rms_px` (root mean square of
-    that difference, what the precision budget tolerates), and `instances`. NaNs without sums."""
+    (mean of predicted minus true, outward positive), `radial_rms_px` (root mean square of that
+    difference, what the precision budget tolerates), `radial_pred_rms_px` and `radial_true_rms_px`
+    (of each alone), and `instances`. NaNs without sums."""
     keys = ("slope", "correlation", "pixels", "radial_slope", "radial_correlation", "radial_bias_px",
-            "radial_rms_px", "instances")
+            "radial_rms_px", "radial_pred_rms_px", "radial_true_rms_px", "instances")
     if sums is None or sums[5] == 0:
         return {**dict.fromkeys(keys, float("nan")), "pixels": 0.0, "instances": 0.0}
     slope, correlation = _fit(*sums[:6])
@@ -155,7 +156,9 @@ def first_flow_fit(sums: np.ndarray | None) -> dict[str, float]:
     radial_slope, radial_correlation = _fit(pt, tt, pp, ps, ts, m)
     return {"slope": slope, "correlation": correlation, "pixels": float(sums[5]), "radial_slope": radial_slope,
             "radial_correlation": radial_correlation, "radial_bias_px": float((ps - ts) / m),
-            "radial_rms_px": float(np.sqrt(max(pp - 2 * pt + tt, 0.0) / m)), "instances": float(m)}
+            "radial_rms_px": float(np.sqrt(max(pp - 2 * pt + tt, 0.0) / m)),
+            "radial_pred_rms_px": float(np.sqrt(pp / m)), "radial_true_rms_px": float(np.sqrt(tt / m)),
+            "instances": float(m)}
 
 
 def first_iteration(traj: Trajectories) -> dict[str, float]:
@@ -319,7 +322,8 @@ def first_iteration_line(traj: Trajectories) -> str:
             f"({fit['pixels']:.0f} flow values of {len(traj.objects)} instances pooled): slope {fit['slope']:.3f}, "
             f"correlation {fit['correlation']:.3f}; its radial (scale) part at the silhouette's equivalent radius, "
             f"one per instance: slope {fit['radial_slope']:.3f}, correlation {fit['radial_correlation']:.3f}, "
-            f"error {fit['radial_bias_px']:+.3f} px on average, {fit['radial_rms_px']:.3f} px root mean square; "
+            f"error {fit['radial_bias_px']:+.3f} px on average, {fit['radial_rms_px']:.3f} px root mean square "
+            f"(the field's own {fit['radial_pred_rms_px']:.3f} px, the truth's {fit['radial_true_rms_px']:.3f} px); "
             f"median depth step {fit['depth_step_mm']:.2f} mm.")
 
 
