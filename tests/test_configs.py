@@ -48,13 +48,28 @@ def mesh_dir(tmp_path_factory):
 
 
 def test_group_folders_hold_the_documented_options():
-    experiments = {"quickstart", "lmo_synthetic", "lmo_real", "ablation_study"}
+    experiments = {"quickstart", "lmo_synthetic", "lmo_real", "lmo_ab", "ablation_study"}
     experiments |= {f"ablation_{a}" for a in ABLATIONS if a != "full"}  # +experiment=ablation_<name> for each
     assert experiments == set(group_options("experiment"))
     assert {"synthetic", "synthetic_quickstart", "synthetic_bop", "synthetic_meshes"} <= set(group_options("data"))
     assert {"default", "cpu", "gpu", "ddp", "ddp_cpu"} <= set(group_options("trainer"))
     assert {"wandb", "csv"} <= set(group_options("logger"))
     assert set(group_options("refiner")) == {"learned", *BASELINES}
+
+
+def test_lmo_ab_is_the_recipe_its_arms_were_trained_with(tmp_path):
+    """+experiment=lmo_ab composes what docs/lmo_learning.md's arms spelled out on the command line."""
+    spelled = ["+experiment=lmo_synthetic", "perturb@data.train_noise=lmo_mixed", "perturb@data.eval_noise=lmo_coarse",
+               "data.val_size=128", "trainer.max_steps=1000", "trainer.max_time=null",
+               "callbacks.evaluation.every_n_train_steps=250", "callbacks.evaluation.every_n_minutes=null",
+               "callbacks.model_checkpoint.every_n_train_steps=250", "callbacks.model_checkpoint.every_n_minutes=null",
+               "logger=csv"]
+    trees = []
+    for overrides in (["+experiment=lmo_ab"], spelled):
+        with composed("train", overrides, tmp_path) as cfg:
+            tree = OmegaConf.to_container(cfg, resolve=False)
+            trees.append({k: v for k, v in tree.items() if k not in ("task_name", "hydra")})
+    assert trees[0] == trees[1]
 
 
 def test_defaults_are_the_paper_settings(tmp_path):
