@@ -62,6 +62,18 @@ def test_radial_bias_is_its_size_at_the_outline_and_points_outward():
     assert added[:, 48, 48].abs().max().item() < 0.02  # nothing at the centre
 
 
+def test_radial_noise_is_a_radial_part_of_its_root_mean_square_per_instance():
+    """Measured as `rnnpose.diagnose` measures a learned field's radial part."""
+    from rnnpose.diagnostics import radial_component
+
+    view, T_gt = _view(400)
+    flow, true, mask = _error("radial_noise", 0.4, view, T_gt)
+    used = mask[:, 0]
+    added = radial_component(flow - true, used)  # B: one size per instance
+    assert added.pow(2).mean().sqrt().item() == pytest.approx(0.4, rel=0.1)
+    assert abs(added.mean().item()) < 0.06 and added.std().item() > 0.3  # noise, not a bias
+
+
 def test_field_like_ours_has_slope_and_correlation_of_the_measured_network():
     view, T_gt = _view(16)
     flow, true, mask = _error("like_ours", 0.0, view, T_gt)

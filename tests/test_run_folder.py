@@ -158,7 +158,8 @@ def test_allowed_and_refused_differences(finished):
 
 def test_settings_written_by_earlier_code_resume(finished):
     """A run of data=synthetic_bop with the cosine schedule, its settings spelled as before the
-    objects node held its own keys and before CosineSchedule: the same training, so it resumes."""
+    objects node held its own keys, before CosineSchedule and before loss.corr_shown_only, its
+    models folder spelled through another path: the same training, so it resumes."""
     saved = checkpoint_config(load_checkpoint(finished / "checkpoints" / "last.ckpt"))
     current = json.loads(json.dumps(saved))
     current["data"]["objects"] = {"_target_": "rnnpose.objects.load_bop_models", "models_dir": "/lmo/models",
@@ -170,6 +171,17 @@ def test_settings_written_by_earlier_code_resume(finished):
     old["module"]["scheduler"]["_target_"] = "torch.optim.lr_scheduler.CosineAnnealingLR"
     path = finished / "checkpoints" / "last.ckpt"
     assert check_resume({"hyper_parameters": {"config": old}, "global_step": 1}, path, current, finished) == []
+    old["loss"].pop("corr_shown_only", None)  # before the key: L_corr on every pixel, as its False
+    old["data"]["objects"]["models_dir"] = "/lmo/sub/../models"  # the same folder, spelled otherwise
+    assert check_resume({"hyper_parameters": {"config": old}, "global_step": 1}, path, current, finished) == []
+    current["loss"]["corr_shown_only"] = True
+    with pytest.raises(ResumeError, match=r"loss\.corr_shown_only: False \(the run\) -> True"):
+        check_resume({"hyper_parameters": {"config": old}, "global_step": 1}, path, current, finished)
+    current["loss"]["corr_shown_only"] = False
+    old["data"]["objects"]["models_dir"] = "/lmo/other"  # another folder
+    with pytest.raises(ResumeError, match=r"data\.objects\.models_dir"):
+        check_resume({"hyper_parameters": {"config": old}, "global_step": 1}, path, current, finished)
+    old["data"]["objects"]["models_dir"] = "/lmo/models"
     old["data"]["objects"]["obj_ids"] = [1]  # another training still is one
     with pytest.raises(ResumeError, match=r"data\.objects\.obj_ids"):
         check_resume({"hyper_parameters": {"config": old}, "global_step": 1}, path, current, finished)

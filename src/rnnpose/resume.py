@@ -17,11 +17,13 @@ trainer's numerics. What may differ (`MAY_CHANGE`, a key or everything below it)
 `trainer.max_steps` and `trainer.max_epochs` may be raised (`MAY_GROW`): the schedule's remaining
 part is stretched to the new end (`rnnpose.lightning_modules.schedules.StretchableSchedule`). Any
 other difference is a `ResumeError` naming each key with both values. A run's settings written by
-earlier code are read in today's spelling first (`upgraded`), so that the same training resumes.
+earlier code are read in today's spelling first (`upgraded`), so that the same training resumes;
+two absolute paths that name the same file or folder (`/data/x` and `/repo/../data/x`) are the same.
 """
 
 from __future__ import annotations
 
+import os
 from fnmatch import fnmatchcase
 from pathlib import Path
 from typing import Any
@@ -44,6 +46,8 @@ MAY_GROW = ("trainer.max_steps", "trainer.max_epochs")
 ABSENT = "(not set)"
 # The cosine schedule of runs written before CosineSchedule: torch's, its length filled in from the trainer.
 OLD_COSINE, COSINE = "torch.optim.lr_scheduler.CosineAnnealingLR", "rnnpose.lightning_modules.schedules.CosineSchedule"
+# Keys added since a run was written, with the value that trains as the code before the key did.
+ADDED = {("loss", "corr_shown_only"): False}
 
 
 class ResumeError(CheckpointError):
@@ -58,14 +62,23 @@ def differences(saved: Any, current: Any, key: str = "") -> list[tuple[str, Any,
         for name in sorted(saved.keys() | current.keys(), key=str):
             found += differences(saved.get(name, ABSENT), current.get(name, ABSENT), f"{key}.{name}" if key else name)
         return found
-    return [] if saved == current else [(key, saved, current)]
+    return [] if saved == current or _same_path(saved, current) else [(key, saved, current)]
+
+
+def _same_path(a: Any, b: Any) -> bool:
+    return (isinstance(a, str) and isinstance(b, str) and a.startswith("/") and b.startswith("/")
+            and os.path.realpath(a) == os.path.realpath(b))
 
 
 def upgraded(saved: dict[str, Any]) -> dict[str, Any]:
     """A run's settings as this code spells the same training: `data._inputs_` (the wiring-only keys
     of synthetic_bop / synthetic_meshes, whose values the `data.objects` node holds too) dropped with
-    the keys it names, and torch's cosine schedule sized by the trainer as `CosineSchedule`."""
+    the keys it names, torch's cosine schedule sized by the trainer as `CosineSchedule`, and the
+    keys added since (`ADDED`) with the value that trains as the code before them did."""
     saved = dict(saved)
+    for (node, key), value in ADDED.items():
+        if isinstance(saved.get(node), dict) and key not in saved[node]:
+            saved[node] = {**saved[node], key: value}
     data = saved.get("data")
     if isinstance(data, dict) and "_inputs_" in data:
         saved["data"] = {k: v for k, v in data.items() if k != "_inputs_" and k not in data["_inputs_"]}

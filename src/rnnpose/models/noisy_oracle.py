@@ -9,6 +9,9 @@ foreground plus one of (`FieldError`, `size` in pixels of the crop):
 - `radial`: a pure scale error, `size * (x - c) / R` (`c` the silhouette's centroid, `R` its
   equivalent radius `sqrt(area / pi)`): `size` pixels at the outline, outward, what a depth error
   of the rendered pose looks like;
+- `radial_noise`: the same scale error with a size drawn per instance (and cycle) from a normal
+  of standard deviation `size`: a field whose radial part is noise of that root mean square, as
+  `rnnpose.diagnose` measures a learned field's (`radial_pred_rms_px`);
 - `like_ours`: `0.12 t` plus independent noise that leaves a correlation of 0.25 with `t`: a
   field like the first iteration of the LM-O recipe's network (its slope on the held-out set
   was 0.12; `python -m rnnpose.diagnose` measures both).
@@ -42,6 +45,7 @@ class FieldError(str, enum.Enum):
     NOISE = "noise"
     SMOOTH = "smooth"
     RADIAL = "radial"
+    RADIAL_NOISE = "radial_noise"
     LIKE_OURS = "like_ours"
 
 
@@ -71,12 +75,13 @@ class NoisyOracleField(OracleField):
         if self.error is FieldError.SMOOTH:
             coarse = self._normal(B, 2, S // STRIDE, S // STRIDE).to(flow)
             return self.size * F.interpolate(coarse, size=(S, S), mode="bilinear", align_corners=False)
-        if self.error is FieldError.RADIAL:
+        if self.error in (FieldError.RADIAL, FieldError.RADIAL_NOISE):
             grid = pixel_grid(S, S, dtype=flow.dtype, device=flow.device).permute(2, 0, 1)  # 2 x S x S
             area = mask.sum((2, 3), keepdim=True).clamp_min(1)  # B x 1 x 1 x 1
             centre = (grid * mask).sum((2, 3), keepdim=True) / area  # B x 2 x 1 x 1
             radius = (area / math.pi).sqrt()
-            return self.size * (grid - centre) / radius
+            size = self.size if self.error is FieldError.RADIAL else self.size * self._normal(B, 1, 1, 1).to(flow)
+            return size * (grid - centre) / radius
         # LIKE_OURS: corr(s t + n, t) = s std(t) / sqrt(s^2 var(t) + sigma^2) = rho
         count = (2 * mask.sum((1, 2, 3))).clamp_min(1)  # B: flow values on the foreground
         mean = (flow * mask).sum((1, 2, 3)) / count
