@@ -42,6 +42,7 @@ LOOP = dict(num_cycles=2, num_iterations=3, lm_steps=2)  # the small network's l
 def label(error: str, size: float) -> str:
     return {"none": "exact", "noise": f"noise {size:g} px", "smooth": f"smooth {size:g} px",
             "radial": f"radial {size:g} px", "radial_noise": f"radial noise {size:g} px",
+            "radial_noise_alone": f"radial noise {size:g} px alone",
             "like_ours": "0.12 t, r 0.25"}[error]
 
 

@@ -72,6 +72,8 @@ def test_radial_noise_is_a_radial_part_of_its_root_mean_square_per_instance():
     added = radial_component(flow - true, used)  # B: one size per instance
     assert added.pow(2).mean().sqrt().item() == pytest.approx(0.4, rel=0.1)
     assert abs(added.mean().item()) < 0.06 and added.std().item() > 0.3  # noise, not a bias
+    alone, _, _ = _error("radial_noise_alone", 0.4, view, T_gt)  # the same draws, without the true flow
+    assert torch.allclose(alone[mask], (flow - true)[mask]) and torch.equal(alone[~mask], true[~mask])
 
 
 def test_field_like_ours_has_slope_and_correlation_of_the_measured_network():

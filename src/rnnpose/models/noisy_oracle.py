@@ -12,6 +12,8 @@ foreground plus one of (`FieldError`, `size` in pixels of the crop):
 - `radial_noise`: the same scale error with a size drawn per instance (and cycle) from a normal
   of standard deviation `size`: a field whose radial part is noise of that root mean square, as
   `rnnpose.diagnose` measures a learned field's (`radial_pred_rms_px`);
+- `radial_noise_alone`: that radial noise in place of the true flow (a field that has learned
+  no motion, only a radial part uncorrelated with the truth);
 - `like_ours`: `0.12 t` plus independent noise that leaves a correlation of 0.25 with `t`: a
   field like the first iteration of the LM-O recipe's network (its slope on the held-out set
   was 0.12; `python -m rnnpose.diagnose` measures both).
@@ -46,6 +48,7 @@ class FieldError(str, enum.Enum):
     SMOOTH = "smooth"
     RADIAL = "radial"
     RADIAL_NOISE = "radial_noise"
+    RADIAL_NOISE_ALONE = "radial_noise_alone"
     LIKE_OURS = "like_ours"
 
 
@@ -75,13 +78,14 @@ class NoisyOracleField(OracleField):
         if self.error is FieldError.SMOOTH:
             coarse = self._normal(B, 2, S // STRIDE, S // STRIDE).to(flow)
             return self.size * F.interpolate(coarse, size=(S, S), mode="bilinear", align_corners=False)
-        if self.error in (FieldError.RADIAL, FieldError.RADIAL_NOISE):
+        if self.error in (FieldError.RADIAL, FieldError.RADIAL_NOISE, FieldError.RADIAL_NOISE_ALONE):
             grid = pixel_grid(S, S, dtype=flow.dtype, device=flow.device).permute(2, 0, 1)  # 2 x S x S
             area = mask.sum((2, 3), keepdim=True).clamp_min(1)  # B x 1 x 1 x 1
             centre = (grid * mask).sum((2, 3), keepdim=True) / area  # B x 2 x 1 x 1
             radius = (area / math.pi).sqrt()
             size = self.size if self.error is FieldError.RADIAL else self.size * self._normal(B, 1, 1, 1).to(flow)
-            return size * (grid - centre) / radius
+            radial = size * (grid - centre) / radius
+            return radial - flow if self.error is FieldError.RADIAL_NOISE_ALONE else radial
         # LIKE_OURS: corr(s t + n, t) = s std(t) / sqrt(s^2 var(t) + sigma^2) = rho
         count = (2 * mask.sum((1, 2, 3))).clamp_min(1)  # B: flow values on the foreground
         mean = (flow * mask).sum((1, 2, 3)) / count
