@@ -7,7 +7,8 @@ RUN_DIR: a training run of the A/B (`+experiment=lmo_synthetic` held out at `lmo
 every 250 steps); its held-out evaluations are read from `checkpoints/eval_step*.json`
 (ADD(-S)@0.1d / AUC of ADD(-S), mean over objects) and its identity baseline from `train.log`.
 DIAG_DIR: a folder of `rnnpose.diagnose` runs named `<run>_<checkpoint>` (e.g. `ab_all_s0_last`),
-each with its `first_iteration.json`: the first iteration's flow slope and correlation against the
+each with its `first_iteration.json` and `per_iteration.csv`: ADD(-S)@0.1d of the initial poses
+and after the refinement, the first iteration's flow slope and correlation against the
 pose-induced flow, its radial part against the truth's (px at the silhouette's equivalent radius)
 and its median depth step, per checkpoint, with the checkpoint's step.
 """
@@ -15,6 +16,7 @@ and its median depth step, per checkpoint, with the checkpoint's step.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import re
 from pathlib import Path
@@ -42,8 +44,24 @@ def curves(runs: list[Path]) -> str:
     return "\n".join(lines)
 
 
+def within(per_iteration: Path) -> tuple[float, float]:
+    """ADD(-S)@0.1d (percent, mean over objects) of the initial poses and after the last iteration,
+    from a diagnosis's `per_iteration.csv`."""
+    rows = list(csv.DictReader(per_iteration.open(newline="")))
+    last = max(int(r["iteration"]) for r in rows)
+    found = []
+    for iteration in (0, last):
+        hits: dict[str, list[bool]] = {}
+        for r in rows:
+            if int(r["iteration"]) == iteration:
+                hits.setdefault(r["object"], []).append(float(r["add_s_d"]) < 0.1)
+        found.append(100 * sum(sum(h) / len(h) for h in hits.values()) / len(hits))
+    return found[0], found[1]
+
+
 def first_iterations(runs: list[Path], diagnosed: Path) -> str:
-    head = ["run", "weights (step)", "slope", "correlation", "radial slope", "radial correlation",
+    head = ["run", "weights (step)", "initial / refined @0.1d", "slope", "correlation", "radial slope",
+            "radial correlation",
             "radial error, mean (px)", "radial error, rms (px)", "field's radial rms (px)", "truth's radial rms (px)",
             "median depth step (mm)"]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
@@ -54,11 +72,12 @@ def first_iterations(runs: list[Path], diagnosed: Path) -> str:
             step = torch.load(checkpoint, map_location="cpu", weights_only=False, mmap=True)["global_step"] \
                 if checkpoint.is_file() else "?"
             fit = json.loads(folder.read_text())["learned"]
+            initial, refined = within(folder.parent / "per_iteration.csv")
             cells = [f"{fit[k]:.3f}" for k in ("slope", "correlation", "radial_slope", "radial_correlation")] + \
                     [f"{fit[k]:+.3f}" if k == "radial_bias_px" else f"{fit[k]:.3f}"
                      for k in ("radial_bias_px", "radial_rms_px", "radial_pred_rms_px", "radial_true_rms_px")] + \
                     [f"{fit['depth_step_mm']:.2f}"]
-            lines.append(f"| {run.name} | {name} ({step}) | " + " | ".join(cells) + " |")
+            lines.append(f"| {run.name} | {name} ({step}) | {initial:.2f} / {refined:.2f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -35,13 +35,18 @@ def test_curves_and_first_iterations(tmp_path):
     torch.save({"global_step": 500}, a / "checkpoints" / "last.ckpt")
     (tmp_path / "diag" / "ab_a_last").mkdir(parents=True)
     (tmp_path / "diag" / "ab_a_last" / "first_iteration.json").write_text(json.dumps({"learned": FIT}))
+    rows = ["refiner,scene_id,im_id,object,iteration,cycle,rot_deg,lateral_mm,depth_mm,add_s_d,failed,reason"]
+    for obj, errors in (("duck", (0.05, 0.2, 0.3)), ("ape", (0.02, 0.01, 0.01))):  # iterations 0, 1, 2
+        rows += [f"learned,-1,{k},{obj},{i},{i},1,1,1,{e},False," for k in range(2) for i, e in enumerate(errors)]
+    rows[-1] = rows[-1].replace("0.01,False", "0.5,False")  # the second ape lost at the last iteration
+    (tmp_path / "diag" / "ab_a_last" / "per_iteration.csv").write_text("\n".join(rows) + "\n")
     result = _table("--diagnosed", tmp_path / "diag", a, b)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert lines[0] == "| run | identity | step 250 | step 500 |"
     assert "| ab_a | 54.69 / 81.19 | 54.69 / 81.27 | 33.59 / 76.88 |" in lines
     assert "| ab_b | 54.69 / 81.19 | 32.03 / 68.35 | - |" in lines  # a run evaluated fewer times
-    assert ("| ab_a | last (500) | 0.046 | 0.327 | 0.059 | 0.300 | +0.172 | 1.800 | 0.310 | 1.790 | 7.76 |"
+    assert ("| ab_a | last (500) | 100.00 / 25.00 | 0.046 | 0.327 | 0.059 | 0.300 | +0.172 | 1.800 | 0.310 | 1.790 | 7.76 |"
             in lines)
 
 
