@@ -2,6 +2,7 @@
 
     python sweeps/lmo_ab_table.py RUN_DIR...                       # the held-out curves
     python sweeps/lmo_ab_table.py --diagnosed DIAG_DIR RUN_DIR...  # and the first iteration's figures
+    python sweeps/lmo_ab_table.py --figure curves.png RUN_DIR...     # and the curves drawn
 
 RUN_DIR: a training run of the A/B (`+experiment=lmo_synthetic` held out at `lmo_coarse`, evaluated
 every 250 steps); its held-out evaluations are read from `checkpoints/eval_step*.json`
@@ -42,6 +43,32 @@ def curves(runs: list[Path]) -> str:
         cells = [f"{evals[s]['add_s_0.1d']:.2f} / {evals[s]['auc_add_s']:.2f}" if s in evals else "-" for s in steps]
         lines.append(f"| {run.name} | {_identity(run)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def figure(runs: list[Path], path: Path) -> None:
+    """The held-out ADD(-S)@0.1d of each run against the step, the initial poses' dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    identity = None
+    for run in runs:
+        evals = sorted((json.loads(p.read_text()) for p in run.glob("checkpoints/eval_step*.json")),
+                       key=lambda e: e["step"])
+        ax.plot([e["step"] for e in evals], [e["mean"]["add_s_0.1d"] for e in evals], marker="o", label=run.name)
+        found = _identity(run)
+        identity = identity or (float(found.split(" / ")[0]) if found != "-" else None)
+    if identity is not None:
+        ax.axhline(identity, color="black", linestyle="--", linewidth=1, label=f"initial poses ({identity:.2f})")
+    ax.set_xlabel("training step")
+    ax.set_ylabel("held-out ADD(-S)@0.1d (%)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def within(per_iteration: Path) -> tuple[float, float]:
@@ -85,6 +112,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--diagnosed", type=Path, help="folder of rnnpose.diagnose runs named <run>_<checkpoint>")
+    parser.add_argument("--figure", type=Path, help="also draw the held-out curves into this PNG")
     args = parser.parse_args()
     missing = [str(run) for run in args.runs if not (run / "checkpoints").is_dir()]
     if missing:
@@ -93,6 +121,8 @@ def main() -> None:
     if args.diagnosed:
         print()
         print(first_iterations(args.runs, args.diagnosed))
+    if args.figure:
+        figure(args.runs, args.figure)
 
 
 if __name__ == "__main__":

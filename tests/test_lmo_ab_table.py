@@ -40,12 +40,13 @@ def test_curves_and_first_iterations(tmp_path):
         rows += [f"learned,-1,{k},{obj},{i},{i},1,1,1,{e},False," for k in range(2) for i, e in enumerate(errors)]
     rows[-1] = rows[-1].replace("0.01,False", "0.5,False")  # the second ape lost at the last iteration
     (tmp_path / "diag" / "ab_a_last" / "per_iteration.csv").write_text("\n".join(rows) + "\n")
-    result = _table("--diagnosed", tmp_path / "diag", a, b)
+    result = _table("--diagnosed", tmp_path / "diag", "--figure", tmp_path / "curves.png", a, b)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert lines[0] == "| run | identity | step 250 | step 500 |"
     assert "| ab_a | 54.69 / 81.19 | 54.69 / 81.27 | 33.59 / 76.88 |" in lines
     assert "| ab_b | 54.69 / 81.19 | 32.03 / 68.35 | - |" in lines  # a run evaluated fewer times
+    assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert ("| ab_a | last (500) | 100.00 / 25.00 | 0.046 | 0.327 | 0.059 | 0.300 | +0.172 | 1.800 | 0.310 | 1.790 | 7.76 |"
             in lines)
 
