@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import functools
 import os
+import subprocess
+import sys
 
 import lightning as L
 import pytest
@@ -406,11 +408,21 @@ def test_openmp_wait_policy_follows_the_machine_load(monkeypatch):
     monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
     monkeypatch.setattr(runtime.os, "getloadavg", lambda: (0.1, 0.1, 0.1))
     assert runtime.choose_openmp_wait_policy() == "ACTIVE"
-    monkeypatch.delenv("OMP_WAIT_POLICY")
+    assert "OMP_WAIT_POLICY" not in os.environ  # this process's choice: a child makes its own
     monkeypatch.setattr(runtime.os, "getloadavg", lambda: (64.0, 64.0, 64.0))
     assert runtime.choose_openmp_wait_policy() == "PASSIVE"
     monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # a setting of the user's is kept
-    assert runtime.choose_openmp_wait_policy() == "ACTIVE"
+    assert runtime.choose_openmp_wait_policy() == "ACTIVE" and os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
+
+
+def test_a_child_process_chooses_its_own_openmp_wait_policy():
+    """An entry point's choice is not passed on to the processes it starts (they may start when
+    the machine is busy, beside it)."""
+    code = ("import os, subprocess, sys; os.environ.pop('OMP_WAIT_POLICY', None); import rnnpose.runtime; "
+            "print(subprocess.run([sys.executable, '-c', 'import os; print(os.environ.get(\"OMP_WAIT_POLICY\"))'], "
+            "capture_output=True, text=True).stdout.strip())")
+    child = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert child.returncode == 0 and child.stdout.strip() == "None", child.stdout + child.stderr
 
 
 @pytest.mark.parametrize("entry", ["train", "evaluate", "refine", "diagnose", "bench/__main__"])

@@ -66,6 +66,9 @@ def local_cluster():
     if name != CLUSTER:
         pytest.skip(f"needs the local SLURM cluster {CLUSTER} (sweeps/slurm/local_cluster.sh up, then "
                     f"eval \"$(sweeps/slurm/local_cluster.sh env)\"); scontrol reports {name or 'no cluster'}")
+    # This process waits for the cluster's jobs: one thread, so that no OpenMP worker of its own
+    # (spinning where the machine was idle at its start, rnnpose.runtime) takes a core from them.
+    torch.set_num_threads(1)
 
 
 def _sacct(job: str) -> list[dict]:
