@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 
 from rnnpose.geometry import Pose
-from rnnpose.geometry.fields import ground_truth_flow, pixel_grid
+from rnnpose.geometry.fields import ground_truth_flow, radial_unit_field
 from rnnpose.metrics import median, pose_errors
 from rnnpose.objects.batch import ObjectBatch
 from rnnpose.objects.registry import ObjectRegistry
@@ -120,16 +120,13 @@ def flow_fit_sums(output: RefinerOutput, objects: ObjectBatch, T_gt: Tensor, kee
 
 def radial_component(flow: Tensor, used: Tensor) -> Tensor:
     """The radial (scale) part of each sample's `flow` (`B x 2 x S x S`) on its pixels `used`
-    (`B x S x S`): the least-squares `s` of `flow = s (x - c)` (`c` the pixels' centroid), in pixels
-    at the equivalent radius `sqrt(n / pi)`, outward positive, as the precision budget's radial
-    bias is measured (`B`; NaN for a sample without pixels)."""
-    grid = pixel_grid(*flow.shape[-2:], dtype=flow.dtype, device=flow.device).permute(2, 0, 1)  # 2 x S x S
+    (`B x S x S`): the least-squares `b` of `flow = b radial_unit_field(used)`, in pixels at the
+    silhouette's equivalent radius, outward positive, as the precision budget's radial bias is
+    made (`B`; NaN for a sample without pixels)."""
     weight = used[:, None].to(flow.dtype)  # B x 1 x S x S
-    n = weight.sum((1, 2, 3))
-    centre = (grid * weight).sum((2, 3)) / n.clamp(min=1)[:, None]  # B x 2
-    d = (grid - centre[..., None, None]) * weight  # B x 2 x S x S
-    scale = (flow * d).sum((1, 2, 3)) / (d * d).sum((1, 2, 3))
-    return torch.where(n > 0, scale * torch.sqrt(n / np.pi), torch.nan)
+    unit = radial_unit_field(used, flow.dtype) * weight  # B x 2 x S x S
+    size = (flow * unit).sum((1, 2, 3)) / (unit * unit).sum((1, 2, 3))  # least squares of flow = size * unit
+    return torch.where(weight.sum((1, 2, 3)) > 0, size, torch.nan)
 
 
 def _fit(pt: float, tt: float, pp: float, ps: float, ts: float, n: float) -> tuple[float, float]:

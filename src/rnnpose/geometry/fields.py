@@ -26,6 +26,18 @@ def pixel_grid(H: int, W: int, dtype: torch.dtype = torch.float32, device=None) 
     return torch.stack([xs, ys], -1)
 
 
+def radial_unit_field(mask: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
+    """``(x - c) / R`` at every pixel, ``B x 2 x S x S``, of a silhouette ``mask`` (``B x S x S`` or
+    ``B x 1 x S x S``): ``c`` its centroid, ``R`` its equivalent radius ``sqrt(area / pi)``. ``b`` times
+    it is a pure scale change of ``b`` pixels at that radius, outward (what a depth error of the
+    rendered pose does to the flow)."""
+    weight = mask.reshape(mask.shape[0], 1, *mask.shape[-2:]).to(dtype)
+    grid = pixel_grid(*mask.shape[-2:], dtype=dtype, device=mask.device).permute(2, 0, 1)  # 2 x S x S
+    area = weight.sum((2, 3), keepdim=True).clamp_min(1)  # B x 1 x 1 x 1
+    centre = (grid * weight).sum((2, 3), keepdim=True) / area  # B x 2 x 1 x 1
+    return (grid - centre) / torch.sqrt(area / torch.pi)
+
+
 def pose_induced_field(
     depth: Tensor,
     camera: "Camera",

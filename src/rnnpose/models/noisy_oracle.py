@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 
 from rnnpose.geometry import Pose
-from rnnpose.geometry.fields import ground_truth_flow, pixel_grid
+from rnnpose.geometry.fields import ground_truth_flow, radial_unit_field
 from rnnpose.objects.batch import ObjectBatch
 
 from .encoder import STRIDE  # the feature grid of the learned field
@@ -79,12 +79,8 @@ class NoisyOracleField(OracleField):
             coarse = self._normal(B, 2, S // STRIDE, S // STRIDE).to(flow)
             return self.size * F.interpolate(coarse, size=(S, S), mode="bilinear", align_corners=False)
         if self.error in (FieldError.RADIAL, FieldError.RADIAL_NOISE, FieldError.RADIAL_NOISE_ALONE):
-            grid = pixel_grid(S, S, dtype=flow.dtype, device=flow.device).permute(2, 0, 1)  # 2 x S x S
-            area = mask.sum((2, 3), keepdim=True).clamp_min(1)  # B x 1 x 1 x 1
-            centre = (grid * mask).sum((2, 3), keepdim=True) / area  # B x 2 x 1 x 1
-            radius = (area / math.pi).sqrt()
             size = self.size if self.error is FieldError.RADIAL else self.size * self._normal(B, 1, 1, 1).to(flow)
-            radial = size * (grid - centre) / radius
+            radial = size * radial_unit_field(mask, flow.dtype)
             return radial - flow if self.error is FieldError.RADIAL_NOISE_ALONE else radial
         # LIKE_OURS: corr(s t + n, t) = s std(t) / sqrt(s^2 var(t) + sigma^2) = rho
         count = (2 * mask.sum((1, 2, 3))).clamp_min(1)  # B: flow values on the foreground
